@@ -1,0 +1,68 @@
+"""``driveline-rt design``: vehicle file → gain table (all gears, contact and backlash)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ..design.table import DesignSettings, design_table, write_table
+from ..params import default_config_dir, default_vehicle_path, load_vehicle
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("design", help="design the observer gains and write a gain table",
+                       description=__doc__)
+    p.add_argument("--vehicle", type=Path, default=None, help="vehicle file (TOML)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="gain table to write (default: config/gains_<vehicle>.json beside it)")
+    p.add_argument("--period", type=float, default=None,
+                   help="loop period in s (default: the vehicle file's observer.period_s)")
+    p.add_argument("--engine-speed-period", type=float, default=0.01,
+                   help="nominal period of the engine-speed message in s (EEC1; default 0.01)")
+    p.add_argument("--wheel-speed-period", type=float, default=0.02,
+                   help="nominal period of the wheel-speed message in s (HRW 0.02, EBC2 0.1)")
+    p.add_argument("--json", action="store_true", help="print the design summary as JSON")
+    p.set_defaults(func=_do_design)
+
+
+def summary(table) -> dict:
+    return {
+        "period_s": table.period_s,
+        "vehicle_hash": table.vehicle_hash,
+        "design_hash": table.design_hash,
+        "engine_speed_period_s": table.settings.engine_speed_period_s,
+        "wheel_speed_period_s": table.settings.wheel_speed_period_s,
+        "gears": [
+            {"gear": g.gear,
+             **{m: {"observable_states": g.mode(m).observable_states,
+                    "spectral_radius": g.mode(m).spectral_radius,
+                    "periodic_spectral_radius": g.mode(m).periodic_spectral_radius}
+                for m in ("contact", "backlash")}}
+            for g in table.gears
+        ],
+    }
+
+
+def _do_design(args: argparse.Namespace) -> int:
+    vehicle_path = args.vehicle or default_vehicle_path()
+    params = load_vehicle(vehicle_path)
+    settings = DesignSettings(period_s=args.period or params.observer.period_s,
+                              engine_speed_period_s=args.engine_speed_period,
+                              wheel_speed_period_s=args.wheel_speed_period)
+    table = design_table(params, settings)
+    out = args.out or (Path(vehicle_path).parent if args.vehicle else default_config_dir()) / (
+        f"gains_{params.name}.json")
+    write_table(table, out)
+    s = summary(table)
+    if args.json:
+        print(json.dumps(s, indent=2))
+    else:
+        print(f"gain table for {params.name!r} written to {out}")
+        print(f"period {table.period_s} s, vehicle hash {table.vehicle_hash[:12]}")
+        print(f"{'gear':>4}  {'contact: n_obs  rho':>20}  {'backlash: n_obs  rho':>21}")
+        for g in s["gears"]:
+            c, b = g["contact"], g["backlash"]
+            print(f"{g['gear']:>4}  {c['observable_states']:>13}  {c['spectral_radius']:.5f}"
+                  f"  {b['observable_states']:>14}  {b['spectral_radius']:.5f}")
+    return 0

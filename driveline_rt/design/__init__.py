@@ -1,0 +1,1 @@
+"""Offline observer design: observability, minimal realisations, Kalman gains, gain tables."""

@@ -1,0 +1,24 @@
+"""The package's error hierarchy: every message names the file, field, signal or line at fault."""
+
+from __future__ import annotations
+
+
+class DrivelineError(Exception):
+    """Base of every error this package raises on purpose."""
+
+
+class ConfigError(DrivelineError, ValueError):
+    """A configuration file is missing, unreadable or fails validation."""
+
+
+class GainTableMismatch(ConfigError):
+    """A gain table was designed for other vehicle parameters, another period or gear count."""
+
+
+class SignalMappingError(ConfigError):
+    """The signal mapping names a message or signal the DBC does not have, or a unit that does
+    not convert."""
+
+
+class LogFormatError(DrivelineError, ValueError):
+    """A CAN log line cannot be parsed."""

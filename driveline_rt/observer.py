@@ -1,0 +1,334 @@
+"""The constant-gain hybrid observer of Sections 3–3.1 (Eqs. 3, 7, 10–13), and two baselines.
+
+A step reads one ``ObserverInputs`` and writes one ``ObserverOutputs`` in place; it never reads a
+clock or a socket. All matrices come precomputed from the gain table and are unpacked here into
+flat tuples of Python floats once, because a 6-state step in scalar arithmetic costs a few
+microseconds while the equivalent small-array numpy calls cost tens.
+
+Per tick, in filter form (see ``design.gains``):
+
+1. select the mode by Eq. (7) on the prior estimate (ERRATA reading): at ``θ_b = −α`` contact
+   while ``h(x) < 0``; at ``θ_b = +α`` contact while ``h(x) > 0``; inside the backlash always
+   backlash mode;
+2. correct with that mode's gain for the measurements that are new this tick (the gains of the
+   unobservable states are zero: θ_b is held in contact; Δθ and θ_b are not corrected in
+   backlash, where the prediction propagates them by Eqs. (12)–(13));
+3. publish the shaft torque of Eq. (3), ``k (Δθ − θ_b) + c (θ̇_m/i − θ̇_w − θ̇_b)``, which is
+   ``c·h(x)`` in contact (``θ̇_b = 0``) and exactly zero in backlash (``θ̇_b = h(x)``);
+4. predict with the mode's exact-ZOH model, keeping ``θ_b`` within ``[−α, α]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .design.table import GainTable, GearTable
+from .signals import Mode, ObserverInputs, ObserverOutputs
+
+_SUBSETS = ("both", "engine", "wheel")
+
+
+class _ModeCoeffs:
+    """One gear × mode of the table as flat float tuples (row-major)."""
+
+    __slots__ = ("Ad", "Bd", "gains")
+
+    def __init__(self, mode_table, n_states: int = 6) -> None:
+        self.Ad = tuple(float(v) for row in mode_table.Ad for v in row)
+        self.Bd = tuple(float(v) for row in mode_table.Bd for v in row)
+        self.gains = tuple(
+            tuple(float(v) for row in mode_table.gains[s] for v in row) for s in _SUBSETS
+        )
+
+
+class _GearCoeffs:
+    __slots__ = ("alpha", "backlash", "c", "contact", "gear", "i_total", "k", "kc", "ratio")
+
+    def __init__(self, g: GearTable) -> None:
+        p = g.two_mass
+        self.gear = g.gear
+        self.ratio = g.ratio
+        self.i_total = p.i_total
+        self.k = p.k_drivel
+        self.c = p.c_drivel
+        self.kc = p.k_drivel / p.c_drivel
+        self.alpha = p.alpha
+        self.contact = _ModeCoeffs(g.contact)
+        self.backlash = _ModeCoeffs(g.backlash)
+
+
+class HybridObserver:
+    """Switching contact/backlash constant-gain Kalman observer.
+
+    Parameters
+    ----------
+    table:
+        The offline design (one ``GainTable``).
+    hybrid:
+        ``False`` gives the *linear* baseline: a constant-gain Kalman filter of the contact model
+        only, with no backlash (``θ_b`` held at 0), as a user would build without the paper.
+    ratio_tolerance:
+        Relative mismatch between the reported gear ratio (or measured speed ratio) and the
+        table's ratio beyond which the driveline is taken as not coupled.
+    divergence_engine_rad_s, divergence_wheel_rad_s, divergence_ticks:
+        An innovation beyond these bounds on that many consecutive corrected ticks resets the
+        estimate from the measured speeds (counted in ``outputs.resets``).
+    """
+
+    def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
+                 speed_ratio_tolerance: float = 0.2, min_wheel_speed_rad_s: float = 0.5,
+                 divergence_engine_rad_s: float = 40.0, divergence_wheel_rad_s: float = 4.0,
+                 divergence_ticks: int = 25) -> None:
+        self.table = table
+        self.hybrid = hybrid
+        self._gears = tuple(_GearCoeffs(g) for g in table.gears)
+        self._n_gears = len(self._gears)
+        self._roll = table.resistance_roll_nm
+        self._drag = table.resistance_drag_nm_s2
+        self._ratio_tol = ratio_tolerance
+        self._speed_ratio_tol = speed_ratio_tolerance
+        self._min_ww = min_wheel_speed_rad_s
+        self._div_e = divergence_engine_rad_s
+        self._div_w = divergence_wheel_rad_s
+        self._div_ticks = divergence_ticks
+        self.x = [0.0] * 6  # prior estimate x̂_k|k−1: [w_m, w_w, dtheta, theta_b, delta, v_delta]
+        self.mode = int(Mode.INVALID)
+        self.gear = 0
+        self.resets = 0
+        self._need_init = True
+        self._slope_known = False
+        self._div_count = 0
+        self._last_torque = 0.0
+
+    def reset(self) -> None:
+        """Forget everything, including the slope estimate."""
+        self.x[:] = [0.0] * 6
+        self.mode = int(Mode.INVALID)
+        self.gear = 0
+        self._need_init = True
+        self._slope_known = False
+        self._div_count = 0
+
+    # -- the step ----------------------------------------------------------------------------
+
+    def step(self, inp: ObserverInputs, out: ObserverOutputs) -> None:
+        """Advance one loop period; see the module docstring."""
+        we = inp.engine_speed_rad_s
+        ww = inp.wheel_speed_rad_s
+        u = inp.engine_torque_nm
+        if not (inp.valid and math.isfinite(we) and math.isfinite(ww) and math.isfinite(u)):
+            self._need_init = True
+            self._publish_invalid(out, int(Mode.INVALID))
+            return
+        gear = inp.gear
+        g = self._gears[gear - 1] if 1 <= gear <= self._n_gears else None
+        if g is None or not inp.coupled or not self._ratio_matches(g, inp, we, ww):
+            self._track_slope_decoupled(inp, ww)
+            self._need_init = True
+            self._publish_invalid(out, int(Mode.DECOUPLED))
+            return
+
+        x = self.x
+        if self._need_init:
+            self._initialise(g, u, we, ww)
+        elif g is not self._gears[self.gear - 1]:
+            self._change_gear(g)
+        self.gear = gear
+        alpha = g.alpha
+        kc = g.kc
+        i_tot = g.i_total
+
+        # 1. Eq. (7) on the prior.
+        if self.hybrid:
+            h = x[0] / i_tot - x[1] + kc * (x[2] - x[3])
+            tb = x[3]
+            if tb >= alpha:
+                contact = h > 0.0
+            elif tb <= -alpha:
+                contact = h < 0.0
+            else:
+                contact = False
+        else:
+            contact = True
+        co = g.contact if contact else g.backlash
+
+        # 2. Correction with the gain of the measurements that are new.
+        e_new = inp.engine_speed_new
+        w_new = inp.wheel_speed_new
+        if e_new or w_new:
+            K = co.gains[0 if (e_new and w_new) else (1 if e_new else 2)]
+            r0 = we - x[0] if e_new else 0.0
+            r1 = ww - x[1] if w_new else 0.0
+            x[0] += K[0] * r0 + K[1] * r1
+            x[1] += K[2] * r0 + K[3] * r1
+            x[2] += K[4] * r0 + K[5] * r1
+            x[3] += K[6] * r0 + K[7] * r1
+            x[4] += K[8] * r0 + K[9] * r1
+            x[5] += K[10] * r0 + K[11] * r1
+            if (e_new and abs(r0) > self._div_e) or (w_new and abs(r1) > self._div_w):
+                self._div_count += 1
+                if self._div_count >= self._div_ticks:
+                    self.resets += 1
+                    self._div_count = 0
+                    self._need_init = True
+            else:
+                self._div_count = 0
+        if x[3] > alpha:
+            x[3] = alpha
+        elif x[3] < -alpha:
+            x[3] = -alpha
+
+        # 3. Eq. (3) on the posterior.
+        if contact:
+            torque = g.c * (x[0] / i_tot - x[1] + kc * (x[2] - x[3]))
+        else:
+            torque = 0.0
+        if not (math.isfinite(torque) and math.isfinite(x[4])):
+            self._need_init = True
+            self.resets += 1
+            self._publish_invalid(out, int(Mode.INVALID))
+            return
+        self._last_torque = torque
+        self.mode = int(Mode.CONTACT if contact else Mode.BACKLASH)
+        out.shaft_torque_nm = torque
+        out.road_slope_rad = x[4]
+        out.mode = self.mode
+        out.valid = True
+        out.engine_speed_rad_s = x[0]
+        out.wheel_speed_rad_s = x[1]
+        out.backlash_pos_rad = x[3]
+        out.gear = gear
+        out.resets = self.resets
+
+        # 4. Prediction.
+        res = -(self._roll if ww > 0.0 else (-self._roll if ww < 0.0 else 0.0)) \
+            - self._drag * ww * abs(ww)
+        tb = x[3]
+        self._predict(co, u, res)
+        if not self.hybrid:
+            x[3] = 0.0
+        elif contact:
+            x[3] = tb  # held at ±α exactly; rounding in A_d must not move it off the stop
+        elif x[3] > alpha:
+            x[3] = alpha
+        elif x[3] < -alpha:
+            x[3] = -alpha
+
+    # -- pieces ------------------------------------------------------------------------------
+
+    def _predict(self, co: _ModeCoeffs, u0: float, u1: float) -> None:
+        x = self.x
+        x0, x1, x2, x3, x4, x5 = x
+        a = co.Ad
+        b = co.Bd
+        x[0] = (a[0] * x0 + a[1] * x1 + a[2] * x2 + a[3] * x3 + a[4] * x4 + a[5] * x5
+                + b[0] * u0 + b[1] * u1)
+        x[1] = (a[6] * x0 + a[7] * x1 + a[8] * x2 + a[9] * x3 + a[10] * x4 + a[11] * x5
+                + b[2] * u0 + b[3] * u1)
+        x[2] = (a[12] * x0 + a[13] * x1 + a[14] * x2 + a[15] * x3 + a[16] * x4 + a[17] * x5
+                + b[4] * u0 + b[5] * u1)
+        x[3] = (a[18] * x0 + a[19] * x1 + a[20] * x2 + a[21] * x3 + a[22] * x4 + a[23] * x5
+                + b[6] * u0 + b[7] * u1)
+        x[4] = (a[24] * x0 + a[25] * x1 + a[26] * x2 + a[27] * x3 + a[28] * x4 + a[29] * x5
+                + b[8] * u0 + b[9] * u1)
+        x[5] = (a[30] * x0 + a[31] * x1 + a[32] * x2 + a[33] * x3 + a[34] * x4 + a[35] * x5
+                + b[10] * u0 + b[11] * u1)
+
+    def _ratio_matches(self, g: _GearCoeffs, inp: ObserverInputs, we: float, ww: float) -> bool:
+        """Is the driveline really in gear ``g``: the reported ratio and the speed ratio agree?"""
+        r = inp.gear_ratio
+        if r == r and abs(r - g.ratio) > self._ratio_tol * g.ratio:  # r == r: not NaN
+            return False
+        if ww < self._min_ww:
+            return False
+        slip = we / g.i_total - ww
+        return abs(slip) <= self._speed_ratio_tol * ww
+
+    def _initialise(self, g: _GearCoeffs, u: float, we: float, ww: float) -> None:
+        """Start (again) from the measured speeds and the quasi-static shaft torque; the slope
+        estimate is kept, since the road does not change when a gear engages."""
+        x = self.x
+        torque = u * g.i_total
+        tb = (g.alpha if torque >= 0.0 else -g.alpha) if self.hybrid else 0.0
+        x[0] = we
+        x[1] = ww
+        x[3] = tb
+        x[2] = tb + torque / g.k
+        if not self._slope_known:
+            x[4] = 0.0
+        x[5] = 0.0
+        self._slope_known = True
+        self._need_init = False
+        self._div_count = 0
+
+    def _change_gear(self, g: _GearCoeffs) -> None:
+        """A gear change without a decoupled phase: keep the torque estimate continuous by
+        re-expressing the twist for the new stiffness and ratio."""
+        x = self.x
+        torque = self._last_torque
+        x[2] = x[3] + (torque - g.c * (x[0] / g.i_total - x[1])) / g.k
+
+    def _track_slope_decoupled(self, inp: ObserverInputs, ww: float) -> None:
+        """With no torque through the driveline the wheel side rolls freely: keep estimating the
+        slope from the wheel speed with the backlash-mode model (zero shaft torque)."""
+        if not self._slope_known or not (ww == ww):
+            return
+        g = self._gears[(self.gear or 1) - 1]
+        co = g.backlash
+        x = self.x
+        if inp.wheel_speed_new:
+            K = co.gains[2]
+            r1 = ww - x[1]
+            x[1] += K[3] * r1
+            x[4] += K[9] * r1
+            x[5] += K[11] * r1
+        res = -(self._roll if ww > 0.0 else (-self._roll if ww < 0.0 else 0.0)) \
+            - self._drag * ww * abs(ww)
+        a = co.Ad
+        b = co.Bd
+        x1, x4, x5 = x[1], x[4], x[5]
+        x[1] = a[7] * x1 + a[10] * x4 + a[11] * x5 + b[3] * res
+        x[4] = a[28] * x4 + a[29] * x5
+        x[5] = a[34] * x4 + a[35] * x5
+
+    def _publish_invalid(self, out: ObserverOutputs, mode: int) -> None:
+        self.mode = mode
+        out.mode = mode
+        out.valid = False
+        out.shaft_torque_nm = math.nan
+        out.road_slope_rad = self.x[4] if self._slope_known else math.nan
+        out.engine_speed_rad_s = self.x[0]
+        out.wheel_speed_rad_s = self.x[1]
+        out.backlash_pos_rad = self.x[3]
+        out.gear = self.gear
+        out.resets = self.resets
+
+
+class StaticEstimator:
+    """Baseline: shaft torque = engine torque × i_tr × i_D while coupled; no slope."""
+
+    def __init__(self, table: GainTable, ratio_tolerance: float = 0.03) -> None:
+        self._ratios = tuple(g.two_mass.i_total for g in table.gears)
+        self.resets = 0
+
+    def step(self, inp: ObserverInputs, out: ObserverOutputs) -> None:
+        ok = inp.valid and inp.coupled and 1 <= inp.gear <= len(self._ratios)
+        out.valid = ok
+        out.mode = int(Mode.CONTACT if ok else (Mode.DECOUPLED if inp.valid else Mode.INVALID))
+        out.shaft_torque_nm = inp.engine_torque_nm * self._ratios[inp.gear - 1] if ok else math.nan
+        out.road_slope_rad = math.nan
+        out.engine_speed_rad_s = inp.engine_speed_rad_s
+        out.wheel_speed_rad_s = inp.wheel_speed_rad_s
+        out.backlash_pos_rad = 0.0
+        out.gear = inp.gear
+
+
+def make_estimator(kind: str, table: GainTable) -> HybridObserver | StaticEstimator:
+    """``hybrid`` (the paper), ``linear`` (contact model only) or ``static``."""
+    if kind == "hybrid":
+        return HybridObserver(table)
+    if kind == "linear":
+        return HybridObserver(table, hybrid=False)
+    if kind == "static":
+        return StaticEstimator(table)
+    raise ValueError(f"unknown observer {kind!r}: expected hybrid, linear or static")
