@@ -132,7 +132,7 @@ class HybridObserver:
         if self._need_init:
             self._initialise(g, u, we, ww)
         elif g is not self._gears[self.gear - 1]:
-            self._change_gear(g)
+            self._change_gear(g, we)
         self.gear = gear
         alpha = g.alpha
         kc = g.kc
@@ -261,11 +261,13 @@ class HybridObserver:
         self._need_init = False
         self._div_count = 0
 
-    def _change_gear(self, g: _GearCoeffs) -> None:
-        """A gear change without a decoupled phase: keep the torque estimate continuous by
-        re-expressing the twist for the new stiffness and ratio."""
+    def _change_gear(self, g: _GearCoeffs, we: float) -> None:
+        """A gear change without a decoupled phase (a power shift): the engine speed jumps with
+        the ratio, the wheel side does not; keep the torque estimate continuous by re-expressing
+        the twist for the new stiffness and ratio."""
         x = self.x
         torque = self._last_torque
+        x[0] = we
         x[2] = x[3] + (torque - g.c * (x[0] / g.i_total - x[1])) / g.k
 
     def _track_slope_decoupled(self, inp: ObserverInputs, ww: float) -> None:

@@ -95,7 +95,7 @@ def steady_state_filter_gain(Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray,
     """Filter-form gain ``M = P Cᵀ (C P Cᵀ + R)⁻¹`` from the discrete algebraic Riccati equation
     ``P = A P Aᵀ − A P Cᵀ (C P Cᵀ + R)⁻¹ C P Aᵀ + Q`` (P is the a-priori covariance)."""
     P = scipy.linalg.solve_discrete_are(Ad.T, C.T, Qd, R)
-    return _gain(P, C, R, (0, 1)), P
+    return _gain(P, C, R, tuple(range(C.shape[0]))), P
 
 
 def periodic_kalman(Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray, R: np.ndarray,

@@ -66,8 +66,11 @@ def derive_two_mass(params: VehicleParams, gear: int) -> TwoMassParams:
 
     ``J_EngTrDiff`` sums the engine, clutch and transmission-input inertias and the output-side
     masses reflected by ``1/i_tr²``; the wheel side lumps wheels, tyres and the vehicle. The
-    elastic elements are combined in series at the wheel side,
-    ``1/k_drivel = Σ_j 1/(k_j ρ_j²)`` and likewise for ``c_drivel``.
+    elastic elements (Kelvin–Voigt spring-dampers) are combined in series at the wheel side:
+    compliances add, ``1/(k + jωc) = Σ_j 1/(k_j ρ_j² + jω c_j ρ_j²)``, which to first order in
+    ω gives ``1/k_drivel = Σ_j 1/(k_j ρ_j²)`` and ``c_drivel = k_drivel² Σ_j c_j ρ_j²/(k_j ρ_j²)²``.
+    (Adding the dampers' reciprocals as if they stood alone would let the weakest damper of a
+    stiff element dominate and make ``k/c`` in h(x) several times too large.)
     """
     i_tr = params.gear_ratio(gear)
     i_d = params.transmission.final_drive_ratio
@@ -78,7 +81,7 @@ def derive_two_mass(params: VehicleParams, gear: int) -> TwoMassParams:
     k = np.array([getattr(params.stiffness_nm_rad, n) for n in ELEMENT_NAMES])
     c = np.array([getattr(params.damping_nm_s_rad, n) for n in ELEMENT_NAMES])
     k_drivel = 1.0 / float(np.sum(1.0 / (k * rho2)))
-    c_drivel = 1.0 / float(np.sum(1.0 / (c * rho2)))
+    c_drivel = k_drivel**2 * float(np.sum((c * rho2) / (k * rho2) ** 2))
     losses = params.losses_nm_s_rad
     # The final-drive loss acts about the wheel axle; reflected to the engine it is b/(i_tr i_D)².
     b_total = losses.engine + losses.transmission / i_tr**2 + losses.final_drive / (i_tr * i_d) ** 2

@@ -1,0 +1,238 @@
+"""The hybrid observer: Eq. (7) mode logic, gear changes, invalid inputs, divergence, accuracy on
+its own model."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from driveline_rt.design.table import design_table
+from driveline_rt.model import two_mass as tm
+from driveline_rt.observer import HybridObserver, StaticEstimator, make_estimator
+from driveline_rt.params import default_vehicle_path, load_vehicle
+from driveline_rt.signals import Mode, ObserverInputs, ObserverOutputs
+
+V = load_vehicle(default_vehicle_path())
+TABLE = design_table(V, created="2026-01-01T00:00:00Z")
+
+
+def coupled_inputs(gear: int, ww: float = 10.0, torque_nm: float = 500.0) -> ObserverInputs:
+    i = V.total_ratio(gear)
+    return ObserverInputs(engine_torque_nm=torque_nm, engine_speed_rad_s=ww * i,
+                          wheel_speed_rad_s=ww, engine_speed_new=True, wheel_speed_new=True,
+                          gear=gear, gear_ratio=V.gear_ratio(gear), coupled=True, valid=True)
+
+
+def started(gear: int = 4, **kw) -> tuple[HybridObserver, ObserverInputs, ObserverOutputs]:
+    obs, inp, out = HybridObserver(TABLE), coupled_inputs(gear, **kw), ObserverOutputs()
+    obs.step(inp, out)
+    return obs, inp, out
+
+
+def set_prior(obs: HybridObserver, gear: int, theta_b: float, torque_sign: float) -> None:
+    """A state at the stop ``theta_b`` whose h(x) has the sign ``torque_sign``."""
+    p = TABLE.gear(gear).two_mass
+    ww = 10.0
+    obs.x[:] = [ww * p.i_total, ww, theta_b + torque_sign * 1e-3, theta_b, 0.0, 0.0]
+
+
+@pytest.mark.parametrize(
+    ("theta_b_of_alpha", "h_sign", "expected"),
+    [
+        (+1.0, +1.0, Mode.CONTACT),  # at +α, pushing: stays in contact
+        (+1.0, -1.0, Mode.BACKLASH),  # at +α, pulling away: leaves contact
+        (-1.0, -1.0, Mode.CONTACT),  # at −α, pulling: stays in contact
+        (-1.0, +1.0, Mode.BACKLASH),  # at −α, pushing away: leaves contact
+        (+0.5, +1.0, Mode.BACKLASH),  # inside: always backlash
+        (-0.5, -1.0, Mode.BACKLASH),
+    ],
+)
+def test_mode_follows_eq7_on_each_side_of_alpha(theta_b_of_alpha, h_sign, expected):
+    obs, inp, out = started()
+    alpha = TABLE.gear(4).two_mass.alpha
+    set_prior(obs, 4, theta_b_of_alpha * alpha, h_sign)
+    inp.engine_speed_new = inp.wheel_speed_new = False  # judge the prior itself
+    obs.step(inp, out)
+    assert out.mode == expected
+    assert out.valid
+    if expected == Mode.BACKLASH:
+        assert out.shaft_torque_nm == 0.0  # Eq. (3) with θ̇_b = h(x)
+    else:
+        assert math.copysign(1.0, out.shaft_torque_nm) == h_sign
+
+
+def test_theta_b_is_held_at_the_stop_in_contact_and_kept_within_alpha():
+    obs, inp, out = started(torque_nm=1500.0)
+    alpha = TABLE.gear(4).two_mass.alpha
+    for _ in range(300):
+        obs.step(inp, out)
+        assert -alpha <= obs.x[3] <= alpha
+    assert out.mode == Mode.CONTACT and obs.x[3] == alpha
+
+
+def test_neutral_is_decoupled_and_claims_no_torque():
+    obs, inp, out = started()
+    inp.gear = 0
+    obs.step(inp, out)
+    assert out.mode == Mode.DECOUPLED and not out.valid and math.isnan(out.shaft_torque_nm)
+
+
+@pytest.mark.parametrize("field", ["coupled", "valid"])
+def test_shift_in_progress_or_stale_input_claims_no_torque(field):
+    obs, inp, out = started()
+    setattr(inp, field, False)
+    obs.step(inp, out)
+    assert not out.valid and math.isnan(out.shaft_torque_nm)
+    assert out.mode == (Mode.DECOUPLED if field == "coupled" else Mode.INVALID)
+
+
+@pytest.mark.parametrize("gear", [-1, 13, 99])
+def test_reverse_or_unknown_gear_claims_no_torque(gear):
+    obs, inp, out = started()
+    inp.gear = gear
+    obs.step(inp, out)
+    assert out.mode == Mode.DECOUPLED and not out.valid
+
+
+def test_reported_ratio_not_matching_the_gear_claims_no_torque():
+    obs, inp, out = started()
+    inp.gear_ratio = V.gear_ratio(5)  # ETC2 says gear 4, the ratio is gear 5's
+    obs.step(inp, out)
+    assert out.mode == Mode.DECOUPLED and not out.valid
+
+
+def test_slipping_clutch_speed_ratio_claims_no_torque():
+    obs, inp, out = started()
+    inp.engine_speed_rad_s *= 1.5
+    obs.step(inp, out)
+    assert out.mode == Mode.DECOUPLED
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_input_never_yields_a_valid_output(bad):
+    obs, inp, out = started()
+    inp.engine_torque_nm = bad
+    obs.step(inp, out)
+    assert not out.valid and out.mode == Mode.INVALID
+
+
+def test_reinitialises_from_measurements_when_a_gear_engages_and_keeps_the_slope():
+    obs, inp, out = started(gear=4, ww=12.0, torque_nm=800.0)
+    obs.x[4] = 0.02  # a slope estimate from before the shift
+    inp.coupled = False
+    obs.step(inp, out)
+    assert not out.valid
+    up = coupled_inputs(5, ww=12.0, torque_nm=800.0)
+    obs.step(up, out)
+    assert out.valid and out.gear == 5 and out.mode == Mode.CONTACT
+    assert out.engine_speed_rad_s == pytest.approx(12.0 * V.total_ratio(5), rel=0.01)
+    assert out.shaft_torque_nm == pytest.approx(800.0 * V.total_ratio(5), rel=0.05)
+    assert obs.x[4] == pytest.approx(0.02, abs=0.005)
+
+
+def test_torque_is_continuous_across_a_gear_change_without_decoupling():
+    obs, inp, out = started(gear=4, ww=12.0, torque_nm=800.0)
+    for _ in range(200):
+        obs.step(inp, out)
+    before = out.shaft_torque_nm
+    # the same wheel torque, now through gear 5 (a power shift of an automatic)
+    up = coupled_inputs(5, ww=12.0, torque_nm=800.0 * V.total_ratio(4) / V.total_ratio(5))
+    obs.step(up, out)
+    assert out.valid and out.gear == 5
+    assert out.shaft_torque_nm == pytest.approx(before, rel=0.02)
+
+
+def test_divergence_resets_from_measured_speeds_and_is_counted():
+    obs, inp, out = started()
+    for _ in range(50):
+        obs.step(inp, out)
+    for _ in range(60):
+        # a model that keeps running away from the measurements (e.g. a wrong table)
+        obs.x[1] += 50.0
+        obs.x[0] += 50.0 * V.total_ratio(4)
+        obs.step(inp, out)
+        if obs.resets:
+            break
+    obs.step(inp, out)
+    assert obs.resets >= 1 and out.resets == obs.resets
+    assert out.wheel_speed_rad_s == pytest.approx(10.0, abs=0.5)
+
+
+def test_static_estimator_is_engine_torque_times_total_ratio():
+    est, inp, out = StaticEstimator(TABLE), coupled_inputs(3, torque_nm=1000.0), ObserverOutputs()
+    est.step(inp, out)
+    assert out.valid and out.shaft_torque_nm == pytest.approx(1000.0 * V.total_ratio(3))
+    inp.coupled = False
+    est.step(inp, out)
+    assert not out.valid
+
+
+def test_make_estimator_names():
+    assert make_estimator("hybrid", TABLE).hybrid
+    assert not make_estimator("linear", TABLE).hybrid
+    with pytest.raises(ValueError, match="unknown observer"):
+        make_estimator("ekf", TABLE)
+
+
+# -- accuracy on the observer's own (two-mass, backlash) model ---------------------------------
+
+def _two_mass_truth_run(kind: str, gear: int = 4, seed: int = 1):
+    """Integrate the continuous two-mass backlash model finely and observe it at 10 ms."""
+    p = tm.derive_two_mass(V, gear)
+    kc = p.k_drivel / p.c_drivel
+    dt, T, sub = 1e-4, 10.0, 100
+    pts = [(0, 300), (3, 300), (3.3, 1800), (6, 1800), (6.2, -150), (8, -150), (8.3, 1000)]
+
+    def u_of(t):
+        for (t0, u0), (t1, u1) in itertools.pairwise(pts):
+            if t0 <= t <= t1:
+                return u0 + (u1 - u0) * (t - t0) / (t1 - t0)
+        return pts[-1][1]
+
+    ww0 = 30 / 3.6 / V.vehicle.wheel_radius_m
+    x = [ww0 * p.i_total, ww0, p.alpha + 300 * p.i_total / p.k_drivel, p.alpha]
+    obs = make_estimator(kind, TABLE)
+    inp = coupled_inputs(gear)
+    out = ObserverOutputs()
+    rng = np.random.default_rng(seed)
+    truth, est, in_bl = [], [], []
+    for k in range(int(T / 0.01)):
+        inp.engine_torque_nm = u_of(k * 0.01)
+        inp.engine_speed_rad_s = x[0] + rng.normal(0, 0.05)
+        inp.wheel_speed_rad_s = x[1] + rng.normal(0, 0.01)
+        inp.wheel_speed_new = k % 2 == 0
+        obs.step(inp, out)
+        h = x[0] / p.i_total - x[1] + kc * (x[2] - x[3])
+        contact = (x[3] >= p.alpha and h > 0) or (x[3] <= -p.alpha and h < 0)
+        truth.append(p.c_drivel * h if contact else 0.0)
+        est.append(out.shaft_torque_nm)
+        in_bl.append(not contact)
+        for s in range(sub):
+            u = u_of(k * 0.01 + s * dt)
+            h = x[0] / p.i_total - x[1] + kc * (x[2] - x[3])
+            tbd = min(0.0, h) if x[3] >= p.alpha else (max(0.0, h) if x[3] <= -p.alpha else h)
+            ts = p.c_drivel * (h - tbd)
+            res = tm.resistance_torque(V, x[1])
+            x[0] += dt * (u - ts / p.i_total - p.b_total * x[0]) / p.j_engine_side
+            x[1] += dt * (ts + res) / p.j_wheel_side
+            x[2] += dt * (x[0] / p.i_total - x[1])
+            x[3] = min(max(x[3] + dt * tbd, -p.alpha), p.alpha)
+    return np.array(truth), np.array(est), np.array(in_bl)
+
+
+def test_hybrid_tracks_its_own_model_through_the_backlash_better_than_linear():
+    truth, est, in_bl = _two_mass_truth_run("hybrid")
+    _, est_lin, _ = _two_mass_truth_run("linear")
+    m = slice(200, None)
+    peak = np.max(np.abs(truth[m]))
+    rms = np.sqrt(np.mean((est[m] - truth[m]) ** 2))
+    assert in_bl[m].any() and peak > 10000
+    assert rms < 0.02 * peak
+    window = np.convolve(in_bl, np.ones(21), mode="same") > 0
+    window[:200] = False
+    err_h = np.max(np.abs(est[window] - truth[window]))
+    err_l = np.max(np.abs(est_lin[window] - truth[window]))
+    assert err_h < 0.5 * err_l
