@@ -1,0 +1,429 @@
+"""The hot path: J1939 frames in -> sampler, observer outputs -> DRV_EST1/DRV_EST2/DRV_STATUS.
+
+Extractors and packers are precomputed from the cantools definitions once; per frame there is
+one dict lookup by identifier (priority masked off), one ``int.from_bytes`` and a shift and a
+mask per mapped signal. Nothing here raises on bus data: bad frames are counted and dropped.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from cantools.database.can import Database, Message
+
+from driveline_rt.can.dbc import SignalLayout
+from driveline_rt.can.j1939 import (
+    ID_WITHOUT_PRIORITY_MASK,
+    PGN_TP_CM,
+    PGN_TP_DT,
+    BamReassembler,
+    make_can_id,
+    pgn_of,
+    priority_of,
+)
+from driveline_rt.can.mapping import CompiledInput, CompiledMapping
+from driveline_rt.sampler import Sampler
+from driveline_rt.signals import Mode, ObserverOutputs
+
+
+@dataclass(slots=True)
+class DecoderCounters:
+    """What the decoder saw; plain ints that grow forever (DRV_STATUS sends them modulo width).
+
+    ``frames_rejected`` counts frames: bad DLC, error and remote frames, mapped PGNs from a
+    source that is not pinned, and frames in which a *required* input was not available or out
+    of range. ``not_available`` and ``out_of_range`` count input samples (an optional input
+    reporting 'not available', e.g. an AMT's converter lockup, counts there only).
+    """
+
+    frames_in: int = 0
+    frames_rejected: int = 0
+    bad_dlc: int = 0
+    not_available: int = 0
+    out_of_range: int = 0
+    wrong_source: int = 0
+    error_frames: int = 0
+    remote: int = 0
+    bam_completed: int = 0
+    bam_aborted: int = 0
+
+    def reset(self) -> None:
+        for f in fields(self):
+            setattr(self, f.name, 0)
+
+
+# Combination codes, resolved once so the hot path compares small ints.
+_SINGLE, _SUM, _MEAN, _FIRST_PLUS_MEAN_REST = range(4)
+_COMBINE = {"single": _SINGLE, "sum": _SUM, "mean": _MEAN,
+            "first_plus_mean_rest": _FIRST_PLUS_MEAN_REST}
+_OK, _NA, _OOR = range(3)
+_NONE = math.nan  # placeholder value of an unusable signal, never published
+
+
+def _signal_spec(layout: SignalLayout, factor: float, indicators: dict[int, float]) -> tuple:
+    lo = -math.inf if layout.minimum is None else layout.minimum
+    hi = math.inf if layout.maximum is None else layout.maximum
+    sign_bit = 1 << (layout.length - 1) if layout.is_signed else 0
+    return (layout.shift, layout.mask, sign_bit, layout.available_max_raw, layout.scale,
+            layout.offset, lo, hi, factor, indicators or None, layout.big_endian)
+
+
+@dataclass(slots=True)
+class _Plan:
+    """Everything needed to decode one (PGN, SA): the mapped inputs and their signals."""
+
+    message: Message
+    min_len: int
+    big_endian: bool
+    inputs: list  # [(index, combine, required, (signal spec, ...)), ...]
+
+
+class InputDecoder:
+    """Decodes the mapped J1939 inputs of each received frame into a Sampler.
+
+    ``feed`` never raises on bus data. Standard (11-bit) frames are not J1939 and are ignored
+    without counting them as rejected.
+    """
+
+    def __init__(
+        self,
+        db: Database,
+        mapping: CompiledMapping,
+        wheel_radius_m: float | None = None,
+        sampler: Sampler | None = None,
+    ) -> None:
+        self.db = db
+        self.mapping = mapping
+        self.counters = DecoderCounters()
+        self.sampler = sampler if sampler is not None else Sampler.from_mapping(mapping)
+        radius = wheel_radius_m if wheel_radius_m is not None else mapping.wheel_radius_m
+        self._plans: dict[int, _Plan] = {}
+        self._bam_plans: dict[tuple[int, int], _Plan] = {}
+        self._tp_keys: set[int] = set()
+        mapped_pgns: set[int] = set()
+        for inp in mapping.inputs:
+            if inp.message is None:
+                continue
+            plan = self._plan_for(inp)
+            plan.inputs.append(self._input_spec(inp, radius))
+            plan.min_len = max(plan.min_len, *(lay.min_bytes for lay in inp.layouts))
+            plan.big_endian = plan.big_endian or any(lay.big_endian for lay in inp.layouts)
+            if not inp.via_bam:
+                mapped_pgns.add(inp.pgn)
+        self._mapped_pgns = frozenset(mapped_pgns)
+        self._bam = BamReassembler(
+            pgns={pgn for pgn, _ in self._bam_plans},
+            sources={sa for _, sa in self._bam_plans},
+        )
+
+    def _plan_for(self, inp: CompiledInput) -> _Plan:
+        assert inp.message is not None
+        if inp.via_bam:
+            key = (inp.pgn, inp.source_address)
+            plan = self._bam_plans.get(key)
+            if plan is None:
+                plan = self._bam_plans[key] = _Plan(inp.message, 0, False, [])
+                # TP.CM / TP.DT to the global address from that source.
+                for tp in (PGN_TP_CM, PGN_TP_DT):
+                    self._tp_keys.add(((tp | 0xFF) << 8) | inp.source_address)
+            return plan
+        key = (inp.pgn << 8) | inp.source_address
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plans[key] = _Plan(inp.message, 0, False, [])
+        return plan
+
+    @staticmethod
+    def _input_spec(inp: CompiledInput, radius: float | None) -> tuple:
+        specs = []
+        for i, (layout, factor) in enumerate(zip(inp.layouts, inp.si_factors, strict=True)):
+            if inp.per_wheel_radius:
+                if radius is None or not radius > 0.0:
+                    raise ValueError(f"inputs.{inp.name}: needs a positive wheel radius")
+                factor = factor / radius
+            specs.append(_signal_spec(layout, factor, inp.raw_indicators if i == 0 else {}))
+        return (inp.index, _COMBINE[inp.combine], inp.required, tuple(specs))
+
+    def can_filters(self) -> list[dict]:
+        """Kernel receive filters for the mapped inputs (python-can ``set_filters``)."""
+        return self.mapping.can_filters()
+
+    # --- hot path ---------------------------------------------------------------------------
+    def feed(
+        self,
+        t_s: float,
+        can_id: int,
+        data: bytes,
+        is_error_frame: bool = False,
+        is_extended: bool = True,
+        is_remote: bool = False,
+    ) -> None:
+        c = self.counters
+        c.frames_in += 1
+        if is_error_frame:
+            c.error_frames += 1
+            c.frames_rejected += 1
+            return
+        if is_remote:
+            c.remote += 1  # J1939 never uses remote frames
+            c.frames_rejected += 1
+            return
+        if not is_extended:
+            return
+        key = can_id & ID_WITHOUT_PRIORITY_MASK
+        plan = self._plans.get(key)
+        if plan is None:
+            if key in self._tp_keys:
+                self._feed_tp(t_s, can_id, data)
+            elif self._mapped_pgns and pgn_of(can_id) in self._mapped_pgns:
+                c.wrong_source += 1
+                c.frames_rejected += 1
+            return
+        n = len(data)
+        if n < plan.min_len or n > 8:
+            c.bad_dlc += 1
+            c.frames_rejected += 1
+            return
+        self._decode(plan, t_s, data)
+
+    def _feed_tp(self, t_s: float, can_id: int, data: bytes) -> None:
+        bam = self._bam
+        try:
+            done = bam.feed(t_s, can_id, data)
+        except Exception:  # defensive: a reassembler bug must not take the service down
+            done = None
+        c = self.counters
+        c.bam_completed = bam.completed
+        c.bam_aborted = bam.aborted
+        if done is None:
+            return
+        pgn, sa, payload = done
+        plan = self._bam_plans.get((pgn, sa))
+        if plan is None:
+            return
+        if len(payload) < plan.min_len:
+            c.bad_dlc += 1
+            c.frames_rejected += 1
+            return
+        self._decode(plan, t_s, payload)
+
+    def _decode(self, plan: _Plan, t_s: float, data: bytes) -> None:
+        word = int.from_bytes(data, "little")
+        word_be = (
+            int.from_bytes(data[: plan.message.length], "big") if plan.big_endian else 0
+        )
+        c = self.counters
+        sampler = self.sampler
+        rejected = False
+        for index, combine, required, specs in plan.inputs:
+            head = _NONE  # value of the first signal (SI), _NONE if unusable
+            head_status = _OK
+            rest = 0.0
+            n_rest = 0
+            started = False
+            for (shift, mask, sign_bit, na_max, scale, offset, lo, hi, factor, indicators,
+                 big_endian) in specs:
+                raw = ((word_be if big_endian else word) >> shift) & mask
+                status = _OK
+                if indicators is not None and raw in indicators:
+                    v = indicators[raw]
+                elif raw > na_max:
+                    v = _NONE
+                    status = _NA
+                else:
+                    if sign_bit and raw & sign_bit:
+                        raw -= mask + 1
+                    v = raw * scale + offset
+                    if lo <= v <= hi:
+                        v = v * factor
+                    else:
+                        v = _NONE
+                        status = _OOR
+                if not started:
+                    started = True
+                    head = v
+                    head_status = status
+                    if status != _OK and combine != _MEAN:
+                        break  # single, sum and first_plus_mean_rest need the first signal
+                elif status == _OK:
+                    rest += v
+                    n_rest += 1
+            # combine; an unusable refinement of a sum counts as 0, means skip unusable ones
+            if combine == _SINGLE or combine == _SUM:
+                ok = head_status == _OK
+                value = head + rest if ok else 0.0
+            elif combine == _MEAN:
+                n = n_rest + (head_status == _OK)
+                ok = n > 0
+                value = ((head if head_status == _OK else 0.0) + rest) / n if ok else 0.0
+                if ok:
+                    head_status = _OK
+            else:  # first plus mean of the rest
+                ok = head_status == _OK and n_rest > 0
+                value = head + rest / n_rest if ok else 0.0
+                if head_status == _OK and not ok:
+                    head_status = _NA
+            if ok:
+                sampler.update(index, t_s, value)
+            else:
+                if head_status == _OOR:
+                    c.out_of_range += 1
+                else:
+                    c.not_available += 1
+                if required:
+                    rejected = True
+                sampler.mark_unavailable(index, t_s)
+        if rejected:
+            c.frames_rejected += 1
+
+    # --- for tests and tools ------------------------------------------------------------------
+    def physical_values(self, can_id: int, data: bytes) -> dict[str, float]:
+        """Raw-to-physical values of a frame's mapped signals, through the same precomputed
+        specs as ``feed`` but without J1939 range checks (to compare with cantools)."""
+        plan = self._plans.get(can_id & ID_WITHOUT_PRIORITY_MASK)
+        if plan is None:
+            plan = self._bam_plans.get((pgn_of(can_id), can_id & 0xFF))
+        if plan is None:
+            return {}
+        word = int.from_bytes(data, "little")
+        word_be = int.from_bytes(data[: plan.message.length], "big")
+        out = {}
+        for index, _, _, specs in plan.inputs:
+            inp = self.mapping.inputs[index]
+            for layout, spec in zip(inp.layouts, specs, strict=True):
+                shift, mask, sign_bit, _, scale, offset, _, _, _, _, big_endian = spec
+                raw = ((word_be if big_endian else word) >> shift) & mask
+                if sign_bit and raw & sign_bit:
+                    raw -= mask + 1
+                out[layout.name] = raw * scale + offset
+        return out
+
+
+
+class _Packer:
+    """Packs one message's signals into a reused 8-byte buffer, J1939 padding bits set to 1."""
+
+    __slots__ = ("alive", "buffer", "can_id", "fill", "message", "specs")
+
+    def __init__(self, message: Message, can_id: int) -> None:
+        if message.length != 8:
+            raise ValueError(f"{message.name}: output messages must be 8 bytes")
+        self.message = message
+        self.can_id = can_id
+        self.buffer = bytearray(8)
+        self.alive = 0
+        used = 0
+        self.specs: dict[str, tuple] = {}
+        for s in message.signals:
+            if s.byte_order != "little_endian" or s.is_signed or s.is_float:
+                raise ValueError(f"{message.name}.{s.name}: outputs must be unsigned Intel")
+            layout = SignalLayout.of(s, message)
+            lo = 0 if s.minimum is None else round((s.minimum - s.offset) / s.scale)
+            hi = layout.mask if s.maximum is None else round((s.maximum - s.offset) / s.scale)
+            self.specs[s.name] = (layout.shift, layout.mask, s.scale, s.offset,
+                                  max(lo, 0), min(hi, layout.mask))
+            used |= layout.mask << layout.shift
+        self.fill = ((1 << 64) - 1) & ~used
+
+    def raw(self, name: str, value: float) -> int:
+        """Saturated raw value; NaN -> the J1939 'not available' raw value (all ones)."""
+        _, mask, scale, offset, lo, hi = self.specs[name]
+        if value != value:  # NaN
+            return mask
+        raw = round((value - offset) / scale) if math.isfinite(value) else (
+            hi if value > 0 else lo)
+        return lo if raw < lo else hi if raw > hi else raw
+
+    def counter(self, name: str, value: int) -> int:
+        return value & self.specs[name][1]  # counters roll over modulo their width
+
+    def pack(self, raws: dict[str, int]) -> bytearray:
+        word = self.fill
+        for name, raw in raws.items():
+            word |= raw << self.specs[name][0]
+        self.buffer[:] = word.to_bytes(8, "little")
+        return self.buffer
+
+    def next_alive(self) -> int:
+        alive = self.alive
+        self.alive = (alive + 1) & 0xF
+        return alive
+
+
+class OutputEncoder:
+    """Encodes the estimates and status into DRV_EST1, DRV_EST2 and DRV_STATUS payloads.
+
+    Each ``encode_*`` returns the same preallocated bytearray every call (copy it if you keep
+    it); ``est1_id``/``est2_id``/``status_id`` carry the configured source address. Values
+    saturate at the DBC minimum/maximum; NaN, or a torque while not valid, goes out as the
+    J1939 'not available' raw value with EstValid = 0.
+    """
+
+    def __init__(self, db: Database, source_address: int = 0x2A) -> None:
+        packers = []
+        for name in ("DRV_EST1", "DRV_EST2", "DRV_STATUS"):
+            message = db.get_message_by_name(name)
+            can_id = make_can_id(priority_of(message.frame_id), pgn_of(message.frame_id),
+                                 source_address)
+            packers.append(_Packer(message, can_id))
+        self._est1, self._est2, self._status = packers
+        self.est1_id = self._est1.can_id
+        self.est2_id = self._est2.can_id
+        self.status_id = self._status.can_id
+        self.source_address = source_address
+        self._raws1: dict[str, int] = dict.fromkeys(self._est1.specs, 0)
+        self._raws2: dict[str, int] = dict.fromkeys(self._est2.specs, 0)
+        self._raws_status: dict[str, int] = dict.fromkeys(self._status.specs, 0)
+
+    def encode_est1(self, out: ObserverOutputs, invalid_inputs: int = 0) -> bytearray:
+        p = self._est1
+        r = self._raws1
+        valid = bool(out.valid) and out.mode != Mode.INVALID
+        torque = out.shaft_torque_nm
+        slope = out.road_slope_rad
+        if not valid or not math.isfinite(torque):
+            torque = math.nan
+            valid = False
+        if not valid:
+            slope = math.nan
+        r["EstShaftTorque"] = p.raw("EstShaftTorque", torque)
+        r["EstRoadSlope"] = p.raw("EstRoadSlope", slope)
+        mode = int(out.mode)
+        r["EstMode"] = mode if 0 <= mode <= 3 else int(Mode.INVALID)
+        r["EstValid"] = 1 if valid else 0
+        r["AliveCounter"] = p.next_alive()
+        r["EstGear"] = p.raw("EstGear", float(out.gear))
+        r["InvalidInputs"] = invalid_inputs & 0xFF
+        return p.pack(r)
+
+    def encode_est2(self, out: ObserverOutputs) -> bytearray:
+        p = self._est2
+        r = self._raws2
+        r["EstEngineSpeed"] = p.raw("EstEngineSpeed", out.engine_speed_rad_s)
+        r["EstWheelSpeed"] = p.raw("EstWheelSpeed", out.wheel_speed_rad_s)
+        r["EstBacklashPos"] = p.raw("EstBacklashPos", out.backlash_pos_rad)
+        r["AliveCounter"] = p.next_alive()
+        return p.pack(r)
+
+    def encode_status(
+        self,
+        counters: DecoderCounters,
+        *,
+        stale_inputs: int = 0,
+        overruns: int = 0,
+        observer_resets: int = 0,
+        frames_out_dropped: int = 0,
+        bus_errors: int = 0,
+    ) -> bytearray:
+        p = self._status
+        r = self._raws_status
+        r["FramesIn"] = p.counter("FramesIn", counters.frames_in)
+        r["FramesRejected"] = p.counter("FramesRejected", counters.frames_rejected)
+        r["StaleInputs"] = stale_inputs & 0xFF
+        r["Overruns"] = p.counter("Overruns", overruns)
+        r["ObserverResets"] = p.counter("ObserverResets", observer_resets)
+        r["FramesOutDropped"] = p.counter("FramesOutDropped", frames_out_dropped)
+        r["BusErrors"] = p.counter("BusErrors", bus_errors)
+        r["AliveCounter"] = p.next_alive()
+        return p.pack(r)

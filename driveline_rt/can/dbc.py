@@ -1,0 +1,113 @@
+"""Loading the DBC with cantools and precomputing per-signal bit extractors from it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cantools
+from cantools.database.can import Database, Message, Signal
+
+from driveline_rt.can.j1939 import PGN_FRAME_ID_MASK, available_max_raw, pgn_of
+from driveline_rt.errors import ConfigError
+
+#: The project's DBC, next to the package in a source checkout.
+DEFAULT_DBC_PATH = Path(__file__).resolve().parents[2] / "dbc" / "driveline_rt.dbc"
+
+
+def load_database(path: str | Path = DEFAULT_DBC_PATH) -> Database:
+    """Load a DBC strictly, with J1939 PGN matching for ``get_message_by_frame_id``.
+
+    With ``frame_id_mask`` cantools ignores priority and source address when looking a message
+    up by frame id, but ``Database.decode_message`` does not apply the mask: look the message
+    up, then decode with the message object.
+    """
+    path = Path(path)
+    try:
+        db = cantools.database.load_file(path, strict=True, frame_id_mask=PGN_FRAME_ID_MASK)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: DBC file not found") from exc
+    except Exception as exc:  # cantools raises a zoo of parse errors; name the file for all
+        raise ConfigError(f"{path}: cannot load DBC: {exc}") from exc
+    if not isinstance(db, Database):
+        raise ConfigError(f"{path}: not a CAN database")
+    return db
+
+
+def message_by_pgn(db: Database, pgn: int) -> Message | None:
+    for message in db.messages:
+        if message.is_extended_frame and pgn_of(message.frame_id) == pgn:
+            return message
+    return None
+
+
+@dataclass(frozen=True, slots=True)
+class SignalLayout:
+    """How to take one signal out of a payload, computed once from the cantools definition.
+
+    ``raw = (word >> shift) & mask`` where ``word`` is the payload as one little-endian integer
+    (``big_endian`` False) or the first ``message_length`` bytes as a big-endian integer.
+    """
+
+    name: str
+    shift: int
+    length: int
+    mask: int
+    big_endian: bool
+    is_signed: bool
+    scale: float
+    offset: float
+    minimum: float | None
+    maximum: float | None
+    available_max_raw: int  # J1939 parameter range: larger raw values are error/NA
+    min_bytes: int  # payload bytes needed to hold the signal
+    message_length: int
+    unit: str
+
+    @classmethod
+    def of(cls, signal: Signal, message: Message) -> SignalLayout:
+        if signal.is_float:
+            raise ValueError(f"float signal {signal.name} is not supported")
+        length = signal.length
+        if signal.byte_order == "little_endian":
+            shift = signal.start
+            min_bytes = (signal.start + length - 1) // 8 + 1
+            big_endian = False
+        else:
+            # cantools numbers a Motorola start bit as the MSB in sawtooth order (byte*8 + bit).
+            n = message.length
+            msb = (n - 1 - signal.start // 8) * 8 + signal.start % 8
+            shift = msb - length + 1
+            min_bytes = n
+            big_endian = True
+        return cls(
+            name=signal.name,
+            shift=shift,
+            length=length,
+            mask=(1 << length) - 1,
+            big_endian=big_endian,
+            is_signed=signal.is_signed,
+            scale=signal.scale,
+            offset=signal.offset,
+            minimum=signal.minimum,
+            maximum=signal.maximum,
+            available_max_raw=available_max_raw(length),
+            min_bytes=min_bytes,
+            message_length=message.length,
+            unit=signal.unit or "",
+        )
+
+    def raw(self, data: bytes) -> int:
+        """Raw value (slow path, for tests and tools; the codec inlines this)."""
+        if self.big_endian:
+            word = int.from_bytes(data[: self.message_length], "big")
+        else:
+            word = int.from_bytes(data, "little")
+        raw = (word >> self.shift) & self.mask
+        if self.is_signed and raw >> (self.length - 1):
+            raw -= 1 << self.length
+        return raw
+
+    def physical(self, raw: int) -> float:
+        # Same expression as cantools' linear conversion, so results are bit-identical.
+        return raw * self.scale + self.offset

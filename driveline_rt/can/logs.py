@@ -1,0 +1,264 @@
+"""CAN log readers and writer: candump -L, candump's screen output, python-can formats.
+
+Readers yield ``LogFrame`` tuples lazily. The candump parsers use plain string operations (no
+regex per line): replay and the benchmarks read long logs.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Literal, NamedTuple, TextIO
+
+from driveline_rt.can.j1939 import CAN_ERR_FLAG
+from driveline_rt.errors import LogFormatError
+
+log = logging.getLogger(__name__)
+
+#: Extensions read through python-can's ``can.LogReader``.
+PYTHON_CAN_SUFFIXES = frozenset({".asc", ".blf", ".trc", ".csv", ".mf4", ".db"})
+_DETECT_LINES = 50
+
+
+class LogFrame(NamedTuple):
+    t_s: float
+    can_id: int  # without CAN_ERR_FLAG; error class bits for error frames
+    is_extended: bool
+    is_error_frame: bool
+    data: bytes
+
+
+LogFormat = Literal["candump-l", "candump-screen", "python-can"]
+
+
+class CanLogReader:
+    """Iterate the frames of a CAN log, format detected from the suffix and the first lines.
+
+    ``skip_bad_lines=True`` skips malformed lines and counts them in ``bad_lines`` (the first
+    error message is kept in ``first_error``); otherwise a malformed line raises LogFormatError
+    naming ``file:line``. Remote frames, which J1939 never uses, are skipped and counted in
+    ``remote_frames``. Screen logs without timestamps yield ``t_s = 0.0``; ``candump -td``
+    (delta) timestamps are detected when they ever decrease in the first 50 lines, or forced
+    with ``timestamps="delta"``, and are accumulated to times since the first frame.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        skip_bad_lines: bool = False,
+        timestamps: Literal["auto", "absolute", "delta"] = "auto",
+    ) -> None:
+        self.path = Path(path)
+        self.skip_bad_lines = skip_bad_lines
+        self.timestamps = timestamps
+        self.bad_lines = 0
+        self.remote_frames = 0
+        self.first_error: str | None = None
+        self.format: LogFormat | None = None
+
+    def __iter__(self) -> Iterator[LogFrame]:
+        if self.path.suffix.lower() in PYTHON_CAN_SUFFIXES:
+            self.format = "python-can"
+            return self._python_can()
+        return self._candump()
+
+    # --- error handling ---------------------------------------------------------------------
+    def _bad(self, lineno: int, reason: str, line: str) -> None:
+        message = f"{self.path.name}:{lineno}: {reason}: {line.strip()!r}"
+        if not self.skip_bad_lines:
+            raise LogFormatError(message)
+        self.bad_lines += 1
+        if self.first_error is None:
+            self.first_error = message
+            log.warning("skipping bad log lines; first: %s", message)
+
+    # --- candump ----------------------------------------------------------------------------
+    def _candump(self) -> Iterator[LogFrame]:
+        with open(self.path, encoding="ascii", errors="replace") as f:
+            head = list(itertools.islice(f, _DETECT_LINES))
+            fmt = _detect(head)
+            if fmt is None:
+                first = next((i for i, s in enumerate(head) if s.strip()), None)
+                if first is None:
+                    return  # empty file: no frames
+                self._bad(first + 1, "neither candump -L nor candump screen format", head[first])
+                return
+            self.format = fmt
+            lines = itertools.chain(head, f)
+            if fmt == "candump-l":
+                yield from self._parse_l(lines)
+            else:
+                delta = self.timestamps == "delta" or (
+                    self.timestamps == "auto" and _decreasing_timestamps(head)
+                )
+                yield from self._parse_screen(lines, delta)
+
+    def _parse_l(self, lines: Iterable[str]) -> Iterator[LogFrame]:
+        fromhex = bytes.fromhex
+        for lineno, line in enumerate(lines, 1):
+            parts = line.split()
+            if not parts:
+                continue
+            try:
+                stamp = parts[0]
+                frame = parts[2]
+                if stamp[0] != "(" or stamp[-1] != ")":
+                    raise ValueError("no (timestamp)")
+                t_s = float(stamp[1:-1])
+                id_s, sep, data_s = frame.partition("#")
+                if not sep:
+                    raise ValueError("no '#' between identifier and data")
+                can_id = int(id_s, 16)
+                extended = len(id_s) == 8
+                if not extended and len(id_s) != 3:
+                    raise ValueError("identifier must have 3 or 8 hex digits")
+                if data_s[:1] in ("R", "r"):
+                    self.remote_frames += 1
+                    continue
+                if data_s[:1] == "#":  # CAN FD: '##<flags><data>'
+                    data_s = data_s[2:]
+                data = fromhex(data_s)
+                if len(data) > 64:
+                    raise ValueError("more than 64 data bytes")
+            except (ValueError, IndexError) as exc:
+                self._bad(lineno, str(exc) or "malformed", line)
+                continue
+            if extended and can_id & CAN_ERR_FLAG:
+                yield LogFrame(t_s, can_id & 0x1FFFFFFF, True, True, data)
+            else:
+                yield LogFrame(t_s, can_id, extended, False, data)
+
+    def _parse_screen(self, lines: Iterable[str], delta: bool) -> Iterator[LogFrame]:
+        fromhex = bytes.fromhex
+        t_acc = 0.0
+        for lineno, line in enumerate(lines, 1):
+            parts = line.split()
+            if not parts:
+                continue
+            try:
+                k = 0
+                t_s = 0.0
+                if parts[0][0] == "(":
+                    stamp = parts[0]
+                    if stamp[-1] != ")":
+                        raise ValueError("unterminated (timestamp)")
+                    t_s = float(stamp[1:-1])
+                    k = 1
+                id_s = parts[k + 1]
+                dlc_s = parts[k + 2]
+                if dlc_s[0] != "[" or dlc_s[-1] != "]":
+                    raise ValueError("no [length]")
+                n = int(dlc_s[1:-1])
+                can_id = int(id_s, 16)
+                extended = len(id_s) == 8
+                if not extended and len(id_s) != 3:
+                    raise ValueError("identifier must have 3 or 8 hex digits")
+                if delta:
+                    t_acc += t_s
+                    t_s = t_acc
+                if len(parts) > k + 3 and parts[k + 3] == "remote":
+                    self.remote_frames += 1
+                    continue
+                byte_tokens = parts[k + 3 : k + 3 + n]
+                if len(byte_tokens) != n or any(len(b) != 2 for b in byte_tokens):
+                    raise ValueError(f"[{n}] announces {n} data bytes")
+                data = fromhex("".join(byte_tokens))
+            except (ValueError, IndexError) as exc:
+                self._bad(lineno, str(exc) or "malformed", line)
+                continue
+            if extended and can_id & CAN_ERR_FLAG:
+                yield LogFrame(t_s, can_id & 0x1FFFFFFF, True, True, data)
+            else:
+                yield LogFrame(t_s, can_id, extended, False, data)
+
+    # --- python-can ------------------------------------------------------------------------
+    def _python_can(self) -> Iterator[LogFrame]:
+        import can  # only this path needs python-can's readers
+
+        try:
+            reader = can.LogReader(self.path)
+            with reader:
+                for msg in reader:
+                    if msg.is_remote_frame:
+                        self.remote_frames += 1
+                        continue
+                    yield LogFrame(msg.timestamp, msg.arbitration_id, msg.is_extended_id,
+                                   msg.is_error_frame, bytes(msg.data))
+        except (ValueError, OSError, can.CanError) as exc:
+            raise LogFormatError(f"{self.path.name}: {exc}") from exc
+
+
+def _detect(head: list[str]) -> LogFormat | None:
+    for line in head:
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) >= 3 and parts[0].startswith("(") and "#" in parts[2]:
+            return "candump-l"
+        k = 1 if parts[0].startswith("(") else 0
+        if len(parts) >= k + 3 and parts[k + 2].startswith("["):
+            return "candump-screen"
+        return None
+    return None
+
+
+def _decreasing_timestamps(head: list[str]) -> bool:
+    previous = -1.0
+    for line in head:
+        stamp = line.split(maxsplit=1)[0] if line.strip() else ""
+        if not stamp.startswith("("):
+            continue
+        try:
+            t = float(stamp[1:-1])
+        except ValueError:
+            continue
+        if t < previous:
+            return True
+        previous = t
+    return False
+
+
+def read_log(
+    path: str | Path, *, skip_bad_lines: bool = False
+) -> Iterator[LogFrame]:
+    """Shortcut for ``iter(CanLogReader(path, ...))`` when the counters are not needed."""
+    return iter(CanLogReader(path, skip_bad_lines=skip_bad_lines))
+
+
+def format_candump_line(frame: LogFrame | tuple, channel: str = "vcan0") -> str:
+    t_s, can_id, extended, error, data = frame[:5]
+    if t_s < 0:
+        raise ValueError(f"canplayer cannot read a negative timestamp ({t_s})")
+    if error:
+        id_s = f"{(can_id & 0x1FFFFFFF) | CAN_ERR_FLAG:08X}"
+    elif extended:
+        id_s = f"{can_id:08X}"
+    else:
+        id_s = f"{can_id:03X}"
+    return f"({t_s:.6f}) {channel} {id_s}#{bytes(data).hex().upper()}\n"
+
+
+def write_candump_log(
+    path: str | Path | TextIO, frames: Iterable[LogFrame | tuple], channel: str = "vcan0"
+) -> int:
+    """Write frames in ``candump -L`` format (what ``canplayer -I`` replays); returns the count.
+
+    Each frame is ``(t_s, can_id, is_extended, is_error_frame, data)``; timestamps are written
+    with 6 decimals, as candump does and canplayer's ``(%lu.%lu)`` scan expects.
+    """
+    if hasattr(path, "write"):
+        return _write(path, frames, channel)  # type: ignore[arg-type]
+    with open(path, "w", encoding="ascii", newline="\n") as f:
+        return _write(f, frames, channel)
+
+
+def _write(f: TextIO, frames: Iterable[LogFrame | tuple], channel: str) -> int:
+    n = 0
+    write = f.write
+    for frame in frames:
+        write(format_candump_line(frame, channel))
+        n += 1
+    return n
