@@ -79,3 +79,46 @@ def plot_mode_shapes(
     finally:
         plt.close(fig)
     return out
+
+
+def plot_evaluation(est: dict, truth: dict, path: str | Path, title: str = "") -> None:
+    """Estimated against true shaft torque, speeds and road slope over time (paper Figs. 3–4)."""
+    import numpy as np
+
+    plt = pyplot()
+    panels = [("shaft_torque_nm", "shaft torque, wheel side [kN m]", 1e-3)]
+    if "wheel_speed_rad_s" in est and "wheel_speed_rad_s" in truth:
+        panels.append(("wheel_speed_rad_s", "wheel speed [rad/s]", 1.0))
+    if "engine_speed_rad_s" in est and "engine_speed_rad_s" in truth:
+        panels.append(("engine_speed_rad_s", "engine speed [rpm]", 30.0 / np.pi))
+    panels.append(("road_slope_rad", "road slope [% grade]", 100.0))
+    fig, axes = plt.subplots(len(panels) + 1, 1, figsize=(11, 2.3 * (len(panels) + 1)),
+                             sharex=True, constrained_layout=True)
+    te, tt = est["t_s"], truth["t_s"]
+    valid = est["valid"].astype(bool)
+    for ax, (col, label, scale) in zip(axes, panels, strict=False):
+        ax.plot(tt, truth[col] * scale, color="0.2", lw=1.2, label="truth")
+        y = np.where(valid, est[col], np.nan) if col == "shaft_torque_nm" else est[col]
+        ax.plot(te, y * scale, color="tab:red", lw=0.9, label="estimate")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right")
+    if "in_backlash" in truth:
+        bl = truth["in_backlash"].astype(bool)
+        axes[0].fill_between(tt, 0, 1, where=bl, transform=axes[0].get_xaxis_transform(),
+                             color="tab:orange", alpha=0.25, lw=0, label="truth in backlash")
+    ax = axes[-1]
+    ax.step(te, est["mode"], where="post", color="tab:blue", lw=0.9, label="mode")
+    ax.step(te, valid.astype(float) * 0.9 - 1.2, where="post", color="tab:green", lw=0.9,
+            label="valid")
+    if "gear" in truth:
+        ax2 = ax.twinx()
+        ax2.step(tt, truth["gear"], where="post", color="0.5", lw=0.8)
+        ax2.set_ylabel("gear")
+    ax.set_yticks([-1.2, -0.3, 0, 1, 2, 3],
+                  ["invalid", "valid", "contact", "backlash", "decoupled", "no input"])
+    ax.set_xlabel("time [s]")
+    if title:
+        axes[0].set_title(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

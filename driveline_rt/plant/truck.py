@@ -41,8 +41,9 @@ downstream shaft of the element), with the nonlinearities the observer model lea
   vehicle speed ``ω₈ i_D i_new`` because ω₄ rings while the output side unloads; at the end the
   synchroniser is idealised: masses 2 and 3 are *set* to the synchronous speed ``ω₄ i_new``, the
   input shaft and gear-mesh twists are reset to zero, the new gear's inertias take effect, and the
-  energy step this causes is booked as synchroniser work), clutch closing (5/16, capacity ramp 0 → full,
-  the engine speed controller follows the clutch disc; the clutch slips until it locks by itself),
+  energy step this causes is booked as synchroniser work), clutch closing (5/16, capacity ramp
+  0 → full, the engine speed controller follows the clutch disc; the clutch slips until it locks
+  by itself),
   torque ramp-up (3/16, from the torque at the end of closing to the driver's demand). Gear 0 is
   neutral: gear out, the clutch closed again, the engine on the idle governor, the driver's torque
   ignored.

@@ -1,0 +1,100 @@
+"""Turn the simulator's measurement events into the J1939 frames real ECUs would send.
+
+Used by ``simulate`` (frames into a log) and ``sim-ecu`` (frames onto a bus). Source addresses
+are those of a real truck: engine 0x00, transmission 0x03, brakes 0x0B. Signals a real ECU would
+send but the simulator does not model go out as J1939 "not available". EC1 is longer than a
+frame, so it goes as a BAM multi-packet transfer, packets spaced as J1939-21 requires.
+"""
+
+from __future__ import annotations
+
+from cantools.database.can import Database, Message
+
+from ..plant.sensors import MeasurementEvent
+from .j1939 import bam_frames, make_can_id, not_available_raw, pgn_of
+
+ENGINE_SA = 0x00
+TRANSMISSION_SA = 0x03
+BRAKES_SA = 0x0B
+BAM_PACKET_SPACING_S = 0.05  # J1939-21: 50..200 ms between TP.DT packets of a BAM
+EC1_BAM_BYTES = 39  # J1939-71 EC1 length (the real log's engine sends an older 34-byte layout)
+
+#: event value key → DBC signal, per message, and the sending ECU's source address.
+EVENT_SIGNALS: dict[str, tuple[int, dict[str, str]]] = {
+    "EEC1": (ENGINE_SA, {
+        "engine_speed_rpm": "EngSpeed",
+        "actual_engine_percent_torque_pct": "ActualEngPercentTorque",
+        "actual_engine_percent_torque_fractional_pct": "ActualEngPercentTorqueHighRes",
+    }),
+    "ETC1": (TRANSMISSION_SA, {
+        "output_shaft_speed_rpm": "TransOutputShaftSpeed",
+        "input_shaft_speed_rpm": "TransInputShaftSpeed",
+        "shift_in_process": "TransShiftInProcess",
+        "driveline_engaged": "TransDrivelineEngaged",
+        "torque_converter_lockup_engaged": "TorqueConverterLockupEngaged",
+    }),
+    "ETC2": (TRANSMISSION_SA, {
+        "selected_gear": "TransSelectedGear",
+        "current_gear": "TransCurrentGear",
+        "actual_gear_ratio": "TransActualGearRatio",
+    }),
+    "EBC2": (BRAKES_SA, {
+        "front_axle_speed_kmh": "FrontAxleSpeed",
+        "relative_speed_front_axle_left_wheel_kmh": "RelativeSpeedFrontAxleLeft",
+        "relative_speed_front_axle_right_wheel_kmh": "RelativeSpeedFrontAxleRight",
+        "relative_speed_rear_axle_1_left_wheel_kmh": "RelativeSpeedRearAxle1Left",
+        "relative_speed_rear_axle_1_right_wheel_kmh": "RelativeSpeedRearAxle1Right",
+    }),
+    "HRW": (BRAKES_SA, {
+        "front_axle_left_wheel_speed_kmh": "FrontAxleLeftWheelSpeed",
+        "front_axle_right_wheel_speed_kmh": "FrontAxleRightWheelSpeed",
+        "rear_axle_left_wheel_speed_kmh": "RearAxleLeftWheelSpeed",
+        "rear_axle_right_wheel_speed_kmh": "RearAxleRightWheelSpeed",
+    }),
+    "EC1": (ENGINE_SA, {"engine_reference_torque_nm": "EngReferenceTorque"}),
+}
+
+
+class _MessagePlan:
+    __slots__ = ("can_id", "message", "na_raw", "signals")
+
+    def __init__(self, message: Message, sa: int, signals: dict[str, str]) -> None:
+        self.message = message
+        pgn = pgn_of(message.frame_id)
+        self.can_id = make_can_id((message.frame_id >> 26) & 0x7, pgn, sa)
+        by_name = {s.name: s for s in message.signals}
+        self.signals = [(key, by_name[name]) for key, name in signals.items()]
+        self.na_raw = {s.name: not_available_raw(s.length) for s in message.signals}
+
+
+class EcuFrameEncoder:
+    """Encode ``MeasurementEvent`` s into ``(t_s, can_id, data)`` frames."""
+
+    def __init__(self, db: Database) -> None:
+        self._plans: dict[str, _MessagePlan] = {}
+        for name, (sa, signals) in EVENT_SIGNALS.items():
+            self._plans[name] = _MessagePlan(db.get_message_by_name(name), sa, signals)
+
+    def encode(self, event: MeasurementEvent) -> list[tuple[float, int, bytes]]:
+        plan = self._plans[event.name]
+        raw = dict(plan.na_raw)
+        for key, sig in plan.signals:
+            value = event.values.get(key)
+            if value is None:
+                continue
+            r = round((value - sig.offset) / sig.scale)
+            raw[sig.name] = max(0, min(r, (1 << sig.length) - 1))
+        data = plan.message.encode(raw, scaling=False, strict=False, padding=True)
+        if event.name != "EC1":
+            return [(event.t_s, plan.can_id, bytes(data))]
+        payload = bytes(data[:EC1_BAM_BYTES])
+        pgn = pgn_of(plan.message.frame_id)
+        sa = plan.can_id & 0xFF
+        frames = bam_frames(pgn, sa, payload, priority=6)
+        # TP.CM first, then TP.DT packets spaced 50 ms apart
+        return [(event.t_s + i * BAM_PACKET_SPACING_S, cid, d) for i, (cid, d) in enumerate(frames)]
+
+    def encode_all(self, events) -> list[tuple[float, int, bytes]]:
+        frames = [f for e in events for f in self.encode(e)]
+        frames.sort(key=lambda f: f[0])
+        return frames

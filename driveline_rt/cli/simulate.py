@@ -1,0 +1,72 @@
+"""``driveline-rt simulate``: run a scenario through the truth model; write frames and truth."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from ..can.dbc import load_database
+from ..can.ecu import EcuFrameEncoder
+from ..can.logs import LogFrame, write_candump_log
+from ..plant.scenario import load_scenario
+from ..plant.sensors import measure
+
+#: Simulated logs are stamped from this epoch (2023-11-14), so they look like candump -L logs
+#: and line up with the truth (whose t_s counts from it) after replay's whole-second origin.
+LOG_EPOCH_S = 1_700_000_000.0
+TRUTH_HEADER = ("t_s", "shaft_torque_nm", "road_slope_rad", "in_backlash", "gear",
+                "engine_speed_rad_s", "wheel_speed_rad_s", "engine_torque_nm", "theta_b_rad",
+                "shift_in_process", "driveline_engaged", "vehicle_speed_m_s",
+                "propeller_shaft_torque_nm")
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="simulate a scenario: input frames as a log, truth as CSV",
+                       description=__doc__)
+    p.add_argument("--scenario", type=Path, required=True, help="scenario file (TOML)")
+    p.add_argument("--log", type=Path, help="write the input frames (candump -L .log)")
+    p.add_argument("--truth", type=Path, help="write the truth (CSV)")
+    p.add_argument("--dbc", type=Path, default=None, help="DBC (default: the packaged one)")
+    p.add_argument("--channel", default="vcan0", help="channel name written into the log")
+    p.set_defaults(func=_do_simulate)
+
+
+def simulate_scenario(scenario_path: Path, dbc_path: Path | None = None):
+    """(trace, frames) of a scenario: truth trace and the J1939 frames its ECUs would send."""
+    sc = load_scenario(scenario_path)
+    trace = sc.simulate()
+    events = measure(trace, sc.params, sc.scenario.sensors, seed=sc.scenario.seed,
+                     duration_s=sc.scenario.duration_s)
+    db = load_database(dbc_path) if dbc_path else load_database()
+    frames = EcuFrameEncoder(db).encode_all(events)
+    return sc, trace, frames
+
+
+def write_truth(trace, path: Path) -> None:
+    cols = (trace.t_s, trace.shaft_torque_nm, trace.road_slope_rad,
+            trace.in_backlash.astype(int), trace.gear, trace.engine_speed_rad_s,
+            trace.wheel_speed_rad_s, trace.engine_torque_nm, trace.theta_b_rad,
+            trace.shift_in_process.astype(int), trace.driveline_engaged.astype(int),
+            trace.vehicle_speed_m_s, trace.propeller_shaft_torque_nm)
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(TRUTH_HEADER)
+        for row in zip(*(np.asarray(c).tolist() for c in cols), strict=True):
+            w.writerow(row)
+
+
+def _do_simulate(args: argparse.Namespace) -> int:
+    _, trace, frames = simulate_scenario(args.scenario, args.dbc)
+    if args.log:
+        n = write_candump_log(
+            args.log,
+            (LogFrame(LOG_EPOCH_S + t, cid, True, False, d) for t, cid, d in frames),
+            channel=args.channel)
+        print(f"{n} frames written to {args.log}")
+    if args.truth:
+        write_truth(trace, args.truth)
+        print(f"truth ({len(trace)} samples) written to {args.truth}")
+    return 0

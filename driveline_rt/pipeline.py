@@ -1,0 +1,81 @@
+"""decode → fixed-step sampling → observer: the one pipeline both the service and replay run.
+
+The pipeline never reads a clock or a socket; time is an argument (like opendbc's CANParser).
+The live service feeds it the frames it drains from the bus and ticks it at its deadlines;
+offline replay feeds it a log's frames and ticks it on the log's own time base. So the two
+cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from cantools.database.can import Database
+
+from .can.codec import InputDecoder
+from .can.dbc import load_database
+from .can.mapping import CompiledMapping, compile_mapping
+from .design.table import GainTable, check_table, load_table
+from .observer import HybridObserver, StaticEstimator, make_estimator
+from .params import VehicleParams, load_vehicle
+from .sampler import Sampler
+from .service_config import LoadedServiceConfig
+from .signals import ObserverInputs, ObserverOutputs
+
+
+class EstimationPipeline:
+    """Frames in, one ``ObserverOutputs`` per tick out (the same object, updated in place)."""
+
+    def __init__(self, db: Database, compiled: CompiledMapping, table: GainTable,
+                 observer: str = "hybrid") -> None:
+        self.table = table
+        self.sampler = Sampler.from_mapping(compiled)
+        self.decoder = InputDecoder(db, compiled, wheel_radius_m=table.wheel_radius_m,
+                                    sampler=self.sampler)
+        self.observer: HybridObserver | StaticEstimator = make_estimator(observer, table)
+        self.inputs = ObserverInputs()
+        self.outputs = ObserverOutputs()
+        self.feed = self.decoder.feed  # bound once: the per-frame call is the hottest path
+        self._sample = self.sampler.sample
+        self._step = self.observer.step
+
+    def tick(self, t_s: float) -> ObserverOutputs:
+        self._sample(t_s, self.inputs)
+        self._step(self.inputs, self.outputs)
+        return self.outputs
+
+    def can_filters(self) -> list[dict]:
+        return self.decoder.can_filters()
+
+
+@dataclass
+class Runtime:
+    """Everything the service or a replay loads at start-up, validated against each other."""
+
+    config: LoadedServiceConfig
+    db: Database
+    vehicle: VehicleParams
+    table: GainTable
+    mapping: CompiledMapping
+
+    def pipeline(self, observer: str | None = None) -> EstimationPipeline:
+        return EstimationPipeline(self.db, self.mapping, self.table,
+                                  observer or self.config.config.loop.observer)
+
+
+def load_runtime(cfg: LoadedServiceConfig, *, gain_table: Path | None = None,
+                 vehicle: Path | None = None, dbc: Path | None = None) -> Runtime:
+    """Load the DBC, vehicle file and gain table a service config names and check that they
+    belong together (hash, period, gear count, mapped signals); ConfigError otherwise."""
+    dbc_path = dbc or cfg.dbc_path
+    vehicle_path = vehicle or cfg.vehicle_path
+    table_path = gain_table or cfg.gain_table_path
+    db = load_database(dbc_path)
+    params = load_vehicle(vehicle_path)
+    table = load_table(table_path)
+    check_table(table, params, cfg.config.loop.period_s, table_source=str(table_path),
+                vehicle_source=str(vehicle_path))
+    mapping = compile_mapping(cfg.config.inputs, db, wheel_radius_m=params.vehicle.wheel_radius_m,
+                              config_path=str(cfg.source), dbc_path=str(dbc_path))
+    return Runtime(cfg, db, params, table, mapping)

@@ -1,0 +1,87 @@
+"""Offline replay: a log's frames through the same pipeline as the service, as fast as it goes.
+
+Ticks fall on the log's own time base at ``t_origin + n·period``; a tick sees every frame
+stamped before it, exactly as the live loop sees every frame that arrived before its deadline.
+``t_origin`` is the whole second at or before the first frame, so the estimates of a simulated
+log line up with the simulator's truth sample for sample.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .can.logs import LogFrame
+from .pipeline import EstimationPipeline
+from .signals import ObserverOutputs
+
+EST_HEADER = ("t_s", "shaft_torque_nm", "road_slope_rad", "mode", "valid", "gear",
+              "engine_speed_rad_s", "wheel_speed_rad_s", "backlash_pos_rad", "invalid_inputs")
+
+
+@dataclass
+class ReplayResult:
+    frames: int = 0
+    ticks: int = 0
+    t_origin: float = 0.0
+    duration_s: float = 0.0
+    rows: list[tuple] = field(default_factory=list)
+
+
+def replay_frames(frames: Iterable[LogFrame], pipeline: EstimationPipeline, period_s: float,
+                  *, keep_rows: bool = True,
+                  on_tick: Callable[[float, ObserverOutputs], None] | None = None,
+                  progress: Callable[[float], None] | None = None) -> ReplayResult:
+    """Feed ``frames`` (time-ordered) and tick the pipeline on the log's time base."""
+    res = ReplayResult()
+    feed = pipeline.feed
+    tick = pipeline.tick
+    inputs = pipeline.inputs
+    rows = res.rows
+    append = rows.append
+    n = 0
+    ticks = 0
+    next_tick = math.inf
+    t_origin = 0.0
+    t = 0.0
+    count = 0
+    for f in frames:
+        t = f[0]
+        if t >= next_tick:
+            while t >= next_tick:
+                out = tick(next_tick)
+                tr = next_tick - t_origin
+                if keep_rows:
+                    append((tr, out.shaft_torque_nm, out.road_slope_rad, out.mode, out.valid,
+                            out.gear, out.engine_speed_rad_s, out.wheel_speed_rad_s,
+                            out.backlash_pos_rad, inputs.invalid_inputs))
+                if on_tick is not None:
+                    on_tick(tr, out)
+                n += 1
+                ticks += 1
+                next_tick = t_origin + (n + 1) * period_s
+                if progress is not None and ticks % 1000 == 0:
+                    progress(tr)
+        elif next_tick == math.inf:
+            t_origin = float(math.floor(t))
+            n = math.floor((t - t_origin) / period_s)
+            next_tick = t_origin + (n + 1) * period_s
+        feed(t, f[1], f[4], f[3], f[2])
+        count += 1
+    res.frames = count
+    res.ticks = ticks
+    res.t_origin = t_origin
+    res.duration_s = t - t_origin
+    return res
+
+
+def write_estimates(rows: list[tuple], path: str | Path) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(EST_HEADER)
+        for r in rows:
+            w.writerow((f"{r[0]:.4f}", repr(r[1]), repr(r[2]), r[3], int(r[4]), r[5],
+                        repr(r[6]), repr(r[7]), repr(r[8]), r[9]))

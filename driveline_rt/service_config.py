@@ -1,0 +1,115 @@
+"""The service config (``config/service.toml``): its pydantic model and loader.
+
+Paths inside it are relative to the config file, so a config and its DBC, vehicle file and gain
+table can be moved together. ``packaged:`` paths name the copies shipped inside the wheel.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .can.mapping import SignalMapping
+from .errors import ConfigError
+from .params import default_config_dir, format_validation_error, load_toml
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CanSection(_Strict):
+    interface: str = "socketcan"
+    channel: str = "can0"
+    bitrate: int = Field(default=250_000, gt=0)  # informational for socketcan (set by networkd)
+    receive_own_messages: bool = False
+    receive_error_frames: bool = True  # counted, never decoded as data
+    kernel_filters: bool = True  # only the mapped PGNs reach the process
+
+
+class FilesSection(_Strict):
+    dbc: str = "../dbc/driveline_rt.dbc"
+    vehicle: str = "truck_4x2.toml"
+    gain_table: str = "gains_truck_4x2.json"
+
+
+class LoopSection(_Strict):
+    period_s: float = Field(default=0.01, gt=0.0, le=1.0)
+    observer: Literal["hybrid", "linear", "static"] = "hybrid"
+
+
+class J1939Section(_Strict):
+    source_address: int = Field(default=0x2A, ge=0, le=253)
+    priority: int = Field(default=6, ge=0, le=7)
+
+
+class OutputsSection(_Strict):
+    est1_period_s: float = Field(default=0.01, gt=0.0)  # torque, slope, mode, validity
+    est2_period_s: float = Field(default=0.1, gt=0.0)  # speeds and θ_b
+    status_period_s: float = Field(default=1.0, gt=0.0)  # counters
+
+
+class RealtimeSection(_Strict):
+    sched_fifo_priority: int = Field(default=0, ge=0, le=99)  # 0: normal scheduling
+    lock_memory: bool = False
+    cpu_affinity: list[int] = Field(default_factory=list)
+    freeze_gc: bool = True
+    timer_slack_ns: int = Field(default=1000, ge=0)  # 0: leave the kernel default
+
+
+class LoggingSection(_Strict):
+    level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    counters_interval_s: float = Field(default=10.0, gt=0.0)
+    overrun_log_interval_s: float = Field(default=5.0, gt=0.0)  # rate limit of overrun messages
+
+
+class ServiceConfig(_Strict):
+    can: CanSection = CanSection()
+    files: FilesSection = FilesSection()
+    loop: LoopSection = LoopSection()
+    j1939: J1939Section = J1939Section()
+    outputs: OutputsSection = OutputsSection()
+    realtime: RealtimeSection = RealtimeSection()
+    logging: LoggingSection = LoggingSection()
+    inputs: SignalMapping = SignalMapping()
+
+
+class LoadedServiceConfig:
+    """A validated config and the absolute paths it names."""
+
+    def __init__(self, config: ServiceConfig, source: Path) -> None:
+        self.config = config
+        self.source = source
+        self.dbc_path = resolve(source, config.files.dbc)
+        self.vehicle_path = resolve(source, config.files.vehicle)
+        self.gain_table_path = resolve(source, config.files.gain_table)
+
+
+def resolve(config_path: Path, value: str) -> Path:
+    if value.startswith("packaged:"):
+        return _packaged_root() / value.removeprefix("packaged:")
+    p = Path(value)
+    return p if p.is_absolute() else (config_path.parent / p).resolve()
+
+
+def _packaged_root() -> Path:
+    return Path(__file__).resolve().parent / "data"
+
+
+def default_service_config_path() -> Path:
+    return default_config_dir() / "service.toml"
+
+
+def service_config_from_dict(data: dict, source: str = "<string>") -> ServiceConfig:
+    try:
+        return ServiceConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(source, exc)) from exc
+
+
+def load_service_config(path: str | Path | None = None) -> LoadedServiceConfig:
+    """Load and validate; a bad file names the file, the field and the reason."""
+    p = Path(path) if path is not None else default_service_config_path()
+    return LoadedServiceConfig(service_config_from_dict(load_toml(p), str(p)), p.resolve())
