@@ -45,15 +45,20 @@ def simulate_scenario(scenario_path: Path, dbc_path: Path | None = None):
     return sc, trace, frames
 
 
-def write_truth(trace, path: Path) -> None:
+def write_truth(trace, path: Path, t_wall_origin: float | None = None) -> None:
+    """The truth CSV; with ``t_wall_origin`` a ``t_wall_s`` column for live recordings."""
     cols = (trace.t_s, trace.shaft_torque_nm, trace.road_slope_rad,
             trace.in_backlash.astype(int), trace.gear, trace.engine_speed_rad_s,
             trace.wheel_speed_rad_s, trace.engine_torque_nm, trace.theta_b_rad,
             trace.shift_in_process.astype(int), trace.driveline_engaged.astype(int),
             trace.vehicle_speed_m_s, trace.propeller_shaft_torque_nm)
+    header = TRUTH_HEADER
+    if t_wall_origin is not None:
+        cols = (*cols, np.asarray(trace.t_s) + t_wall_origin)
+        header = (*header, "t_wall_s")
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
-        w.writerow(TRUTH_HEADER)
+        w.writerow(header)
         for row in zip(*(np.asarray(c).tolist() for c in cols), strict=True):
             w.writerow(row)
 

@@ -1,0 +1,145 @@
+"""``driveline-rt demo``: the simulated truck and the service together, no hardware needed.
+
+The simulated ECUs publish a scenario's J1939 frames, the service estimates and publishes its
+DRV_EST1 frames, and a listener decodes those with the DBC and compares them with the truth.
+It runs on vcan0 through real SocketCAN when the kernel has it, else on python-can's virtual
+bus inside this one process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+from ..can.dbc import load_database
+from ..evaluate import evaluate
+from ..params import default_config_dir
+from ..pipeline import load_runtime
+from ..playback import play
+from ..service import Service, configure_logging, open_bus
+from ..service_config import load_service_config
+from ..signals import Mode
+from .run import add_bus_arguments
+from .simulate import simulate_scenario
+
+log = logging.getLogger(__name__)
+VIRTUAL_CHANNEL = "driveline-rt-demo"
+PGN_MASK = 0x03FFFF00
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="simulated ECU + service on vcan0 or a virtual bus",
+                       description=__doc__)
+    p.add_argument("--scenario", type=Path, default=None,
+                   help="scenario (default: config/scenarios/tipin_gear8.toml)")
+    p.add_argument("--config", type=Path, default=None, help="service config (TOML)")
+    add_bus_arguments(p)
+    p.add_argument("--plot", type=Path, default=None, help="draw estimate vs truth to FILE.png")
+    p.add_argument("--every", type=float, default=1.0, help="table row every N s (default 1)")
+    p.set_defaults(func=_do_demo)
+
+
+def choose_bus(interface: str | None, channel: str | None) -> tuple[str, str]:
+    """The caller's choice, else vcan0 if SocketCAN works here, else the virtual bus."""
+    if interface or channel:
+        return interface or "socketcan", channel or "vcan0"
+    try:
+        probe = can.Bus(interface="socketcan", channel="vcan0")
+        probe.shutdown()
+        return "socketcan", "vcan0"
+    except Exception:  # no AF_CAN in this kernel, or no vcan0: any failure means "not here"
+        return "virtual", VIRTUAL_CHANNEL
+
+
+def _do_demo(args: argparse.Namespace) -> int:
+    configure_logging(args.log_level or "WARNING")
+    scenario = args.scenario or default_config_dir() / "scenarios" / "tipin_gear8.toml"
+    interface, channel = choose_bus(args.interface, args.channel)
+    print(f"driveline-rt demo: scenario {scenario.name} on {interface} {channel}")
+    cfg = load_service_config(args.config)
+    runtime = load_runtime(cfg)
+    _, trace, frames = simulate_scenario(Path(scenario))
+    db = load_database(cfg.dbc_path)
+    est1 = db.get_message_by_name("DRV_EST1")
+
+    service_bus = open_bus(interface, channel, filters=runtime.pipeline().can_filters())
+    ecu_bus = open_bus(interface, channel)
+    listen_bus = open_bus(interface, channel)
+    service = Service(runtime, service_bus)
+    received: list[tuple[float, dict]] = []
+    stop_listen = threading.Event()
+
+    def listen() -> None:
+        # the listener only needs our own frames; it matches them by PGN, any source address
+        while not stop_listen.is_set():
+            msg = listen_bus.recv(0.05)
+            if msg is not None and (msg.arbitration_id & PGN_MASK) == (est1.frame_id & PGN_MASK):
+                received.append((time.time(), est1.decode(msg.data, decode_choices=False)))
+
+    threads = [threading.Thread(target=service.run, name="service", daemon=True),
+               threading.Thread(target=listen, name="listener", daemon=True)]
+    for th in threads:
+        th.start()
+    start: dict[str, float] = {}
+    try:
+        play(ecu_bus, ((t, cid, True, d) for t, cid, d in frames),
+             on_start=lambda wall: start.setdefault("wall", wall - frames[0][0]))
+        time.sleep(0.1)
+    finally:
+        service.stop()
+        stop_listen.set()
+        for th in threads:
+            th.join(timeout=2.0)
+        for b in (service_bus, ecu_bus, listen_bus):
+            b.shutdown()
+    return _report(received, trace, start.get("wall", 0.0), args)
+
+
+def _report(received, trace, wall0: float, args: argparse.Namespace) -> int:
+    if not received:
+        print("no DRV_EST1 frames received from the service")
+        return 1
+    t = np.array([r[0] - wall0 for r in received])
+    torque = np.array([r[1]["EstShaftTorque"] for r in received], dtype=float)
+    slope = np.array([r[1]["EstRoadSlope"] for r in received], dtype=float)
+    mode = np.array([r[1]["EstMode"] for r in received], dtype=int)
+    valid = np.array([r[1]["EstValid"] == 1 for r in received])
+    torque = np.where(valid, torque, np.nan)
+    slope = np.where(valid, slope, np.nan)
+    true_t = np.interp(t, trace.t_s, trace.shaft_torque_nm)
+    true_s = np.interp(t, trace.t_s, trace.road_slope_rad)
+    names = {m.value: m.name.lower() for m in Mode}
+    print(f"{'t [s]':>6} {'true torque':>12} {'estimate':>10} {'true slope':>11} "
+          f"{'estimate':>9}  mode")
+    print(f"{'':>6} {'[kN m]':>12} {'[kN m]':>10} {'[% grade]':>11} {'[% grade]':>9}")
+    next_row = 0.0
+    for i in range(len(t)):
+        if t[i] + 1e-9 < next_row:
+            continue
+        next_row += args.every
+        est_t = f"{torque[i] / 1e3:10.2f}" if math.isfinite(torque[i]) else f"{'--':>10}"
+        est_s = f"{100 * slope[i]:9.2f}" if math.isfinite(slope[i]) else f"{'--':>9}"
+        print(f"{t[i]:6.1f} {true_t[i] / 1e3:12.2f} {est_t} {100 * true_s[i]:11.2f} {est_s}  "
+              f"{names.get(int(mode[i]), '?')}")
+    est = {"t_s": t, "shaft_torque_nm": torque, "road_slope_rad": slope,
+           "mode": mode.astype(float), "valid": valid.astype(float)}
+    truth = {"t_s": trace.t_s, "shaft_torque_nm": trace.shaft_torque_nm,
+             "road_slope_rad": trace.road_slope_rad,
+             "in_backlash": trace.in_backlash.astype(float), "gear": trace.gear.astype(float)}
+    fig = evaluate(est, truth)
+    print(f"\n{len(received)} DRV_EST1 frames; torque RMS error {fig['torque_rms_nm']:.0f} N m "
+          f"= {fig['torque_rms_pct_of_peak']:.1f} % of the {fig['torque_peak_nm'] / 1e3:.1f} "
+          f"kN m peak; valid {100 * fig['valid_fraction']:.0f} % of the time")
+    if args.plot:
+        from ..plotting import plot_evaluation
+
+        plot_evaluation(est, truth, args.plot, title="driveline-rt demo")
+        print(f"plot written to {args.plot}")
+    return 0

@@ -1,0 +1,353 @@
+"""The real-time service loop: drain the bus, tick the pipeline on fixed deadlines, publish.
+
+One thread. Each tick (period from the config, 10 ms by default, 1 ms works):
+
+1. wait for the tick's absolute deadline on the CAN socket itself, so frames are decoded as
+   they arrive instead of piling up (no Notifier thread: its hand-over adds milliseconds when
+   the interpreter is busy);
+2. drain whatever else has arrived, stamping each frame with the loop's monotonic clock;
+3. sample-and-hold the inputs with their ages, step the observer;
+4. encode and send DRV_EST1 (every tick by default), DRV_EST2 and DRV_STATUS at their rates;
+5. ping the systemd watchdog, but only while the loop keeps its deadlines.
+
+Nothing here is physics: the pipeline (``pipeline.py``) owns decoding and estimation and never
+sees a clock; this module owns the clock, the bus, signals and systemd.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import select
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+
+from .can.codec import OutputEncoder
+from .pipeline import EstimationPipeline, Runtime
+from .runtime import realtime
+from .runtime.pacing import RateKeeper
+from .runtime.sdnotify import SystemdNotifier, watchdog_interval_s
+
+log = logging.getLogger(__name__)
+
+# SocketCAN error-frame classes (linux/can/error.h) that mean the controller is in trouble.
+CAN_ERR_CRTL = 0x00000004
+CAN_ERR_BUSOFF = 0x00000040
+CAN_ERR_RESTARTED = 0x00000100
+
+
+@dataclass
+class ServiceCounters:
+    ticks: int = 0
+    frames_out: int = 0
+    frames_out_dropped: int = 0  # ENOBUFS or interface down: dropped, never waited for
+    bus_errors: int = 0  # controller problems and bus-off reported by error frames
+    bus_offs: int = 0
+    receive_errors: int = 0  # recv failed (interface down)
+    watchdog_pings: int = 0
+
+
+class Service:
+    """The service loop around one bus and one pipeline.
+
+    ``stop()`` may be called from a signal handler or another thread; the loop then finishes
+    its tick, and ``run()`` returns after closing nothing it did not open (the caller owns the
+    bus).
+    """
+
+    def __init__(self, runtime: Runtime, bus: can.BusABC, *,
+                 pipeline: EstimationPipeline | None = None,
+                 notifier: SystemdNotifier | None = None,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        cfg = runtime.config.config
+        self.cfg = cfg
+        self.bus = bus
+        self.pipeline = pipeline or runtime.pipeline()
+        self.period_s = cfg.loop.period_s
+        self.notifier = notifier or SystemdNotifier()
+        self._clock = clock_ns
+        self._stop = threading.Event()
+        self.counters = ServiceCounters()
+        self.keeper: RateKeeper | None = None
+        self.encoder = OutputEncoder(runtime.db, cfg.j1939.source_address)
+        ticks = self.period_s
+        self._est1_every = max(1, round(cfg.outputs.est1_period_s / ticks))
+        self._est2_every = max(1, round(cfg.outputs.est2_period_s / ticks))
+        self._status_every = max(1, round(cfg.outputs.status_period_s / ticks))
+        self._counters_every = max(1, round(cfg.logging.counters_interval_s / ticks))
+        self._overrun_log_ns = round(cfg.logging.overrun_log_interval_s * 1e9)
+        self._last_overrun_log_ns = -(10**18)
+        self._overruns_logged = 0
+        # Messages are built once; each tick only refreshes their payload and timestamp.
+        self._msg_est1 = can.Message(arbitration_id=self.encoder.est1_id, is_extended_id=True,
+                                     data=bytes(8))
+        self._msg_est2 = can.Message(arbitration_id=self.encoder.est2_id, is_extended_id=True,
+                                     data=bytes(8))
+        self._msg_status = can.Message(arbitration_id=self.encoder.status_id,
+                                       is_extended_id=True, data=bytes(8))
+        wd = watchdog_interval_s()
+        self._watchdog_every = max(1, round(wd / ticks)) if wd else 0
+        self._overruns_at_ping = 0
+        self.stall_hook: Callable[[], None] | None = None  # tests: simulate a hung tick
+        try:
+            self._fd: int | None = bus.fileno()
+        except (NotImplementedError, AttributeError, OSError):
+            self._fd = None  # e.g. python-can's virtual bus: poll with recv(timeout)
+
+    # -- control -----------------------------------------------------------------------------
+
+    def stop(self, *_: object) -> None:
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def install_signal_handlers(self) -> None:
+        signal.signal(signal.SIGTERM, self.stop)
+        signal.signal(signal.SIGINT, self.stop)
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    def run(self, *, max_ticks: int | None = None, duration_s: float | None = None) -> int:
+        """Run until ``stop()`` (or for ``max_ticks`` / ``duration_s``); returns 0."""
+        keeper = self.keeper = RateKeeper(self.period_s, self._clock)
+        if duration_s is not None:
+            max_ticks = round(duration_s / self.period_s)
+        pipe = self.pipeline
+        tick = pipe.tick
+        inputs = pipe.inputs
+        counters = self.counters
+        enc = self.encoder
+        est1, est2, status = self._msg_est1, self._msg_est2, self._msg_status
+        self.notifier.ready(f"running at {1 / self.period_s:.0f} Hz on {self.bus.channel_info}")
+        log.info("service started: %.1f ms loop, observer %s, SA 0x%02X",
+                 self.period_s * 1e3, self.cfg.loop.observer, enc.source_address)
+        n = 0
+        while not self._stop.is_set():
+            self._wait_for_deadline(keeper)
+            t_ns = keeper.start_tick()
+            self._drain()
+            if self.stall_hook is not None:
+                self.stall_hook()
+            t = t_ns * 1e-9
+            out = tick(t)
+            n += 1
+            counters.ticks = n
+            if n % self._est1_every == 0:
+                est1.data = enc.encode_est1(out, inputs.invalid_inputs)
+                self._send(est1, t)
+            if n % self._est2_every == 0:
+                est2.data = enc.encode_est2(out)
+                self._send(est2, t)
+            if n % self._status_every == 0:
+                status.data = enc.encode_status(
+                    pipe.decoder.counters, stale_inputs=pipe.sampler.stale_inputs,
+                    overruns=keeper.overruns, observer_resets=pipe.observer.resets,
+                    frames_out_dropped=counters.frames_out_dropped,
+                    bus_errors=counters.bus_errors)
+                self._send(status, t)
+            if keeper.overruns != self._overruns_logged:
+                self._log_overruns(t_ns)
+            if self._watchdog_every and n % self._watchdog_every == 0:
+                self._maybe_ping_watchdog()
+            if n % self._counters_every == 0:
+                self.log_counters()
+            if max_ticks is not None and n >= max_ticks:
+                break
+        self.notifier.stopping()
+        self.log_counters()
+        log.info("service stopped after %d ticks", n)
+        return 0
+
+    def _wait_for_deadline(self, keeper: RateKeeper) -> None:
+        fd = self._fd
+        while not self._stop.is_set():
+            rem = keeper.remaining_s()
+            if rem <= 0.0:
+                return
+            if fd is not None:
+                try:
+                    ready, _, _ = select.select((fd,), (), (), rem)
+                except (OSError, ValueError):
+                    time.sleep(rem)
+                    return
+                if ready:
+                    self._drain()
+            else:
+                msg = self._recv(rem)
+                if msg is not None:
+                    self._handle(msg, self._clock() * 1e-9)
+                    self._drain()
+
+    def _recv(self, timeout: float) -> can.Message | None:
+        try:
+            return self.bus.recv(timeout)
+        except (can.CanError, OSError) as exc:
+            # The interface is down (ENETDOWN) or gone: keep ticking, inputs will go stale
+            # and the outputs invalid; the raw socket works again once the link is back up.
+            self.counters.receive_errors += 1
+            if self.counters.receive_errors == 1 or self.counters.receive_errors % 1000 == 0:
+                log.warning("CAN receive failed (%s); outputs go invalid until it recovers "
+                            "(%d failures so far)", exc, self.counters.receive_errors)
+            if timeout > 0:
+                time.sleep(min(timeout, self.period_s))
+            return None
+
+    def _drain(self) -> None:
+        recv = self._recv
+        handle = self._handle
+        now = self._clock() * 1e-9
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return
+            handle(msg, now)
+
+    def _handle(self, msg: can.Message, t: float) -> None:
+        if msg.is_error_frame:
+            self._on_error_frame(msg)
+        self.pipeline.feed(t, msg.arbitration_id, msg.data, msg.is_error_frame,
+                           msg.is_extended_id, msg.is_remote_frame)
+
+    def _on_error_frame(self, msg: can.Message) -> None:
+        cls = msg.arbitration_id
+        if cls & (CAN_ERR_CRTL | CAN_ERR_BUSOFF):
+            self.counters.bus_errors += 1
+        if cls & CAN_ERR_BUSOFF:
+            self.counters.bus_offs += 1
+            log.error("CAN controller bus-off (error class 0x%X); waiting for the interface "
+                      "to restart", cls)
+        elif cls & CAN_ERR_RESTARTED:
+            log.warning("CAN controller restarted after bus-off")
+        elif cls & CAN_ERR_CRTL:
+            log.warning("CAN controller problem (error class 0x%X, data %s)", cls,
+                        bytes(msg.data).hex())
+
+    def _send(self, msg: can.Message, t: float) -> None:
+        msg.timestamp = t
+        try:
+            self.bus.send(msg, timeout=0.0)
+            self.counters.frames_out += 1
+        except (can.CanError, OSError) as exc:
+            # ENOBUFS (transmit queue full) or the link down: drop this one, never wait
+            self.counters.frames_out_dropped += 1
+            dropped = self.counters.frames_out_dropped
+            if dropped == 1 or dropped % 1000 == 0:
+                code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
+                log.warning("CAN send failed (%s%s); frame dropped (%d dropped so far)",
+                            exc, " ENOBUFS" if code == errno.ENOBUFS else "", dropped)
+
+    def _log_overruns(self, now_ns: int) -> None:
+        """Rate-limited: a loop that keeps overrunning must not also flood the journal."""
+        k = self.keeper
+        if k is not None and now_ns - self._last_overrun_log_ns >= self._overrun_log_ns:
+            log.warning("loop overran its deadline %d times so far (%d ticks skipped)",
+                        k.overruns, k.skipped_ticks)
+            self._last_overrun_log_ns = now_ns
+            self._overruns_logged = k.overruns
+
+    def _maybe_ping_watchdog(self) -> None:
+        """Ping only if the loop kept (most of) its deadlines since the last ping: a loop that
+        is starved or hung must let systemd restart the service."""
+        k = self.keeper
+        if k is None:
+            return
+        new_overruns = k.overruns - self._overruns_at_ping
+        self._overruns_at_ping = k.overruns
+        if new_overruns * 2 <= self._watchdog_every and self.notifier.watchdog():
+            self.counters.watchdog_pings += 1
+
+    def log_counters(self) -> None:
+        p = self.pipeline
+        c = p.decoder.counters
+        k = self.keeper
+        log.info(
+            "counters: ticks=%d frames_in=%d rejected=%d (bad_dlc=%d not_available=%d "
+            "out_of_range=%d wrong_source=%d error_frames=%d) frames_out=%d dropped=%d "
+            "overruns=%d skipped=%d resets=%d stale=0x%02X bus_errors=%d recv_errors=%d",
+            self.counters.ticks, c.frames_in, c.frames_rejected, c.bad_dlc, c.not_available,
+            c.out_of_range, c.wrong_source, c.error_frames, self.counters.frames_out,
+            self.counters.frames_out_dropped, k.overruns if k else 0,
+            k.skipped_ticks if k else 0, p.observer.resets, p.sampler.stale_inputs,
+            self.counters.bus_errors, self.counters.receive_errors)
+
+
+def open_bus(interface: str, channel: str, *, filters: list[dict] | None = None,
+             receive_own_messages: bool = False, bitrate: int | None = None) -> can.BusABC:
+    """A python-can bus with kernel filters (SocketCAN applies ``can_filters`` in the kernel);
+    error frames are asked for on SocketCAN so bus-off and controller problems are seen."""
+    kwargs: dict = {"interface": interface, "channel": channel,
+                    "receive_own_messages": receive_own_messages}
+    if filters is not None:
+        kwargs["can_filters"] = filters
+    if interface == "socketcan":
+        pass  # bitrate belongs to the interface (systemd-networkd), not to the socket
+    elif bitrate and interface not in ("virtual",):
+        kwargs["bitrate"] = bitrate
+    try:
+        bus = can.Bus(**kwargs)
+    except (can.CanError, OSError, ValueError) as exc:
+        from .errors import ConfigError
+
+        raise ConfigError(f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}"
+                          ) from exc
+    if interface == "socketcan":
+        _enable_error_frames(bus)
+    return bus
+
+
+def _enable_error_frames(bus: can.BusABC) -> None:
+    import socket
+
+    sock = getattr(bus, "socket", None)
+    if sock is None:
+        return
+    try:
+        # CAN_RAW_ERR_FILTER: every error class (CAN_ERR_MASK)
+        sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_ERR_FILTER, 0x1FFFFFFF)
+    except (OSError, AttributeError) as exc:
+        log.warning("could not enable CAN error frames: %s", exc)
+
+
+def apply_realtime(cfg) -> None:
+    rt = cfg.realtime
+    if rt.cpu_affinity:
+        realtime.set_affinity(rt.cpu_affinity)
+    if rt.timer_slack_ns:
+        realtime.set_timer_slack_ns(rt.timer_slack_ns)
+    if rt.sched_fifo_priority:
+        realtime.set_fifo_priority(rt.sched_fifo_priority)
+    if rt.lock_memory:
+        realtime.lock_memory()
+
+
+def configure_logging(level: str) -> None:
+    """stderr, journald-friendly: under systemd (``JOURNAL_STREAM`` set) each line carries a
+    ``<priority>`` prefix and no timestamp (the journal adds both properly)."""
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    handler = logging.StreamHandler()
+    if os.environ.get("JOURNAL_STREAM"):
+        handler.setFormatter(_JournalFormatter("%(name)s: %(message)s"))
+    else:
+        handler.setFormatter(logging.Formatter(
+            "%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root.addHandler(handler)
+    root.setLevel(getattr(logging, level.upper(), logging.INFO))
+
+
+_SYSLOG_PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3,
+                    logging.CRITICAL: 2}
+
+
+class _JournalFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return f"<{_SYSLOG_PRIORITY.get(record.levelno, 6)}>{super().format(record)}"
