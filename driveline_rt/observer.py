@@ -31,11 +31,14 @@ _SUBSETS = ("both", "engine", "wheel")
 class _ModeCoeffs:
     """One gear × mode of the table as flat float tuples (row-major)."""
 
-    __slots__ = ("Ad", "Bd", "gains")
+    __slots__ = ("Ad", "Bd", "cw0", "cw1", "gains")
 
     def __init__(self, mode_table, n_states: int = 6) -> None:
         self.Ad = tuple(float(v) for row in mode_table.Ad for v in row)
         self.Bd = tuple(float(v) for row in mode_table.Bd for v in row)
+        # measured wheel (rim) speed = cw0·θ̇_m + cw1·θ̇_w (two_mass.c_measured)
+        self.cw0 = float(mode_table.C[1][0])
+        self.cw1 = float(mode_table.C[1][1])
         self.gains = tuple(
             tuple(float(v) for row in mode_table.gains[s] for v in row) for s in _SUBSETS
         )
@@ -68,15 +71,22 @@ class HybridObserver:
         ``False`` gives the *linear* baseline: a constant-gain Kalman filter of the contact model
         only, with no backlash (``θ_b`` held at 0), as a user would build without the paper.
     ratio_tolerance:
-        Relative mismatch between the reported gear ratio (or measured speed ratio) and the
-        table's ratio beyond which the driveline is taken as not coupled.
+        Relative mismatch between the reported gear ratio and the table's ratio beyond which
+        the driveline is taken as not coupled.
+    speed_ratio_tolerance, speed_ratio_time_s, min_wheel_speed_rad_s:
+        The measured speed ratio must match the gear too: the slip ``ω_e/(i_tr i_D) − ω_w``,
+        low-passed with ``speed_ratio_time_s`` (the driveline twists: in gear 1 at 5 km/h the
+        first mode alone swings the instantaneous slip by ±60 % of the wheel speed), must stay
+        within ``speed_ratio_tolerance · ω_w``; below ``min_wheel_speed_rad_s`` the ratio is
+        not judged and the driveline is taken as not coupled. A wrong gear is ≥ 25 % off.
     divergence_engine_rad_s, divergence_wheel_rad_s, divergence_ticks:
         An innovation beyond these bounds on that many consecutive corrected ticks resets the
         estimate from the measured speeds (counted in ``outputs.resets``).
     """
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
-                 speed_ratio_tolerance: float = 0.2, min_wheel_speed_rad_s: float = 0.5,
+                 speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
+                 min_wheel_speed_rad_s: float = 0.5,
                  divergence_engine_rad_s: float = 40.0, divergence_wheel_rad_s: float = 4.0,
                  divergence_ticks: int = 25) -> None:
         self.table = table
@@ -87,6 +97,9 @@ class HybridObserver:
         self._drag = table.resistance_drag_nm_s2
         self._ratio_tol = ratio_tolerance
         self._speed_ratio_tol = speed_ratio_tolerance
+        self._slip_a = min(1.0, table.period_s / speed_ratio_time_s)
+        self._slip_f = 0.0  # low-passed slip of the gear ``_slip_gear``
+        self._slip_gear = 0
         self._min_ww = min_wheel_speed_rad_s
         self._div_e = divergence_engine_rad_s
         self._div_w = divergence_wheel_rad_s
@@ -108,6 +121,7 @@ class HybridObserver:
         self._need_init = True
         self._slope_known = False
         self._div_count = 0
+        self._slip_gear = 0
 
     # -- the step ----------------------------------------------------------------------------
 
@@ -122,6 +136,8 @@ class HybridObserver:
             return
         gear = inp.gear
         g = self._gears[gear - 1] if 1 <= gear <= self._n_gears else None
+        if g is None or not inp.coupled:
+            self._slip_gear = 0
         if g is None or not inp.coupled or not self._ratio_matches(g, inp, we, ww):
             self._track_slope_decoupled(inp, ww)
             self._need_init = True
@@ -158,7 +174,7 @@ class HybridObserver:
         if e_new or w_new:
             K = co.gains[0 if (e_new and w_new) else (1 if e_new else 2)]
             r0 = we - x[0] if e_new else 0.0
-            r1 = ww - x[1] if w_new else 0.0
+            r1 = ww - (co.cw0 * x[0] + co.cw1 * x[1]) if w_new else 0.0
             x[0] += K[0] * r0 + K[1] * r1
             x[1] += K[2] * r0 + K[3] * r1
             x[2] += K[4] * r0 + K[5] * r1
@@ -242,7 +258,11 @@ class HybridObserver:
         if ww < self._min_ww:
             return False
         slip = we / g.i_total - ww
-        return abs(slip) <= self._speed_ratio_tol * ww
+        if self._slip_gear != g.gear:  # a gear (re)engaged: ETC1/ETC2 say coupled, start at 0
+            self._slip_gear = g.gear
+            self._slip_f = 0.0
+        self._slip_f += self._slip_a * (slip - self._slip_f)
+        return abs(self._slip_f) <= self._speed_ratio_tol * ww
 
     def _initialise(self, g: _GearCoeffs, u: float, we: float, ww: float) -> None:
         """Start (again) from the measured speeds and the quasi-static shaft torque; the slope
@@ -267,6 +287,15 @@ class HybridObserver:
         the twist for the new stiffness and ratio."""
         x = self.x
         torque = self._last_torque
+        old = self._gears[self.gear - 1]
+        # α is per gear (it includes the clutch pre-stage zone): keep θ_b at the stop it is at,
+        # or at the same relative position inside the gap
+        if x[3] >= old.alpha:
+            x[3] = g.alpha
+        elif x[3] <= -old.alpha:
+            x[3] = -g.alpha
+        else:
+            x[3] *= g.alpha / old.alpha
         x[0] = we
         x[2] = x[3] + (torque - g.c * (x[0] / g.i_total - x[1])) / g.k
 

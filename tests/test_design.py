@@ -13,6 +13,7 @@ from driveline_rt.cli import main
 from driveline_rt.design import gains as dg
 from driveline_rt.design.observability import minimal_realisation, observable_states
 from driveline_rt.design.table import (
+    FORMAT,
     check_table,
     design_table,
     dumps_table,
@@ -157,7 +158,7 @@ def test_malformed_table_names_the_file(tmp_path):
     with pytest.raises(Exception, match=r"t\.json: format"):
         load_table(p)
     with pytest.raises(Exception, match="malformed gain table"):
-        table_from_json({"format": "driveline-rt-gain-table/1"}, "x.json")
+        table_from_json({"format": FORMAT}, "x.json")
 
 
 def test_design_json_reports_every_gear(tmp_path, capsys):

@@ -104,11 +104,25 @@ def test_reported_ratio_not_matching_the_gear_claims_no_torque():
     assert out.mode == Mode.DECOUPLED and not out.valid
 
 
-def test_slipping_clutch_speed_ratio_claims_no_torque():
+def test_slipping_clutch_speed_ratio_claims_no_torque_within_a_second():
     obs, inp, out = started()
     inp.engine_speed_rad_s *= 1.5
-    obs.step(inp, out)
-    assert out.mode == Mode.DECOUPLED
+    modes = []
+    for _ in range(100):
+        obs.step(inp, out)
+        modes.append(out.mode)
+    assert modes[-1] == Mode.DECOUPLED and not out.valid
+    assert Mode.DECOUPLED in modes[:60]
+
+
+def test_driveline_oscillation_is_not_taken_for_a_slipping_clutch():
+    """Gear 1 at 5 km/h: the first mode (0.8 Hz) swings the slip by ±60 % of the wheel speed."""
+    obs, inp, out = started(gear=1, ww=2.7, torque_nm=500.0)
+    i = V.total_ratio(1)
+    for k in range(400):
+        inp.engine_speed_rad_s = 2.7 * i * (1.0 + 0.6 * math.sin(2 * math.pi * 0.8 * k * 0.01))
+        obs.step(inp, out)
+        assert out.mode != Mode.DECOUPLED, k
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
@@ -202,11 +216,13 @@ def _two_mass_truth_run(kind: str, gear: int = 4, seed: int = 1):
     for k in range(int(T / 0.01)):
         inp.engine_torque_nm = u_of(k * 0.01)
         inp.engine_speed_rad_s = x[0] + rng.normal(0, 0.05)
-        inp.wheel_speed_rad_s = x[1] + rng.normal(0, 0.01)
         inp.wheel_speed_new = k % 2 == 0
-        obs.step(inp, out)
         h = x[0] / p.i_total - x[1] + kc * (x[2] - x[3])
         contact = (x[3] >= p.alpha and h > 0) or (x[3] <= -p.alpha and h < 0)
+        # the sensor is on the rim, inside the compliance (two_mass.c_measured)
+        rim = x[1] + (p.rim_share * (x[0] / p.i_total - x[1]) if contact else 0.0)
+        inp.wheel_speed_rad_s = rim + rng.normal(0, 0.01)
+        obs.step(inp, out)
         truth.append(p.c_drivel * h if contact else 0.0)
         est.append(out.shaft_torque_nm)
         in_bl.append(not contact)

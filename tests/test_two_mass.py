@@ -60,9 +60,10 @@ def test_contact_matrix_entries_are_the_papers(p):
     i, k, c, b = p.i_total, p.k_drivel, p.c_drivel, p.b_total
     j1, j2 = p.j_engine_side, p.j_wheel_side
     m_g_r = 40000.0 * 9.81 * 0.522
+    b_w = V.losses_nm_s_rad.final_drive  # acts on the rim (mass 7): wheel side; c_v = 0 here
     expected = np.array([
         [-(c / i**2 + b) / j1, c / i / j1, -k / i / j1, k / i / j1, 0, 0],
-        [c / i / j2, -c / j2, k / j2, -k / j2, -m_g_r / j2, 0],  # c_v = 0 in the default truck
+        [c / i / j2, -(c + b_w) / j2, k / j2, -k / j2, -m_g_r / j2, 0],
         [1 / i, -1, 0, 0, 0, 0],
         [0, 0, 0, 0, 0, 0],
         [0, 0, 0, 0, 0, 1],
@@ -101,3 +102,25 @@ def test_resistance_is_rolling_plus_quadratic_drag():
     expected = -(40000.0 * 9.81 * 0.006 * 0.522 + 0.5 * 1.2 * 5.3 * v**2 * 0.522)
     assert tm.resistance_torque(V, w) == pytest.approx(expected, rel=1e-12)
     assert tm.resistance_torque(V, -w) == pytest.approx(-expected, rel=1e-12)
+
+
+def test_losses_split_like_the_inertias(p):
+    losses = V.losses_nm_s_rad
+    assert p.b_total == pytest.approx(losses.engine + losses.transmission / 7.04**2, rel=1e-12)
+    assert p.b_wheel == pytest.approx(losses.final_drive, rel=1e-12)
+
+
+def test_alpha_adds_half_the_clutch_pre_stage_zone(p):
+    # zero crossings of the outer damper segments: -0.0524 + 30/27800 and 0.096 - 50/43950 rad
+    zone = tm.clutch_soft_zone_rad(V)
+    assert zone == pytest.approx(0.0949 + 0.0513, abs=2e-4)
+    assert p.alpha == pytest.approx(V.backlash.half_rad + zone / 2 / (7.04 * 2.64), rel=1e-12)
+
+
+def test_measured_wheel_speed_is_the_rim_inside_the_compliance(p):
+    beta = p.k_drivel / V.stiffness_nm_rad.tyres
+    assert p.rim_share == pytest.approx(beta, rel=1e-12) and 0.0 < beta < 1.0
+    Cc = tm.c_measured(p, "contact")
+    np.testing.assert_allclose(Cc[1], [beta / p.i_total, 1 - beta, 0, 0, 0, 0], rtol=1e-12)
+    np.testing.assert_array_equal(Cc[0], tm.c_matrix()[0])
+    np.testing.assert_array_equal(tm.c_measured(p, "backlash"), tm.c_matrix())

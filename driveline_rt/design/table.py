@@ -23,7 +23,7 @@ from ..params import VehicleParams
 from .gains import SUBSETS, measurement_pattern, pad_gain, periodic_kalman, van_loan_q, zoh
 from .observability import minimal_realisation, observable_states
 
-FORMAT = "driveline-rt-gain-table/1"
+FORMAT = "driveline-rt-gain-table/2"
 MODES = ("contact", "backlash")
 _SIG_DIGITS = 15  # rounding on write makes the file reproducible across BLAS builds
 
@@ -43,6 +43,7 @@ class DesignSettings:
 class ModeTable:
     Ad: np.ndarray  # (6, 6)
     Bd: np.ndarray  # (6, 2)
+    C: np.ndarray  # (2, 6) measured outputs of this mode (``two_mass.c_measured``)
     gains: dict[str, np.ndarray]  # "both" | "engine" | "wheel" → (6, 2) filter-form gains
     observable_states: int
     spectral_radius: float
@@ -101,7 +102,7 @@ def _design_mode(p: tm.TwoMassParams, mode: str, params: VehicleParams,
                  settings: DesignSettings) -> ModeTable:
     A = tm.a_contact(p) if mode == "contact" else tm.a_backlash(p)
     B = tm.b_matrix(p)
-    C = tm.c_matrix()
+    C = tm.c_measured(p, mode)
     tuning = getattr(params.observer, mode)
     red = minimal_realisation(mode, A, B, C)
     Ad_r, _ = zoh(red.A, red.B, settings.period_s)
@@ -113,7 +114,7 @@ def _design_mode(p: tm.TwoMassParams, mode: str, params: VehicleParams,
     kd = periodic_kalman(Ad_r, red.C, Qd, R, pattern)
     Ad, Bd = zoh(A, B, settings.period_s)
     gains = {name: pad_gain(kd.gains[name], red.kept, tm.N_STATES) for name in SUBSETS}
-    return ModeTable(Ad=Ad, Bd=Bd, gains=gains, observable_states=observable_states(A, C),
+    return ModeTable(Ad=Ad, Bd=Bd, C=C, gains=gains, observable_states=observable_states(A, C),
                      spectral_radius=kd.spectral_radius,
                      periodic_spectral_radius=kd.periodic_spectral_radius)
 
@@ -162,7 +163,7 @@ def _mat(a: np.ndarray) -> list:
 
 
 def _mode_to_json(m: ModeTable) -> dict:
-    return {"Ad": _mat(m.Ad), "Bd": _mat(m.Bd),
+    return {"Ad": _mat(m.Ad), "Bd": _mat(m.Bd), "C": _mat(m.C),
             "gains": {k: _mat(v) for k, v in m.gains.items()},
             "observable_states": m.observable_states,
             "spectral_radius": _r(m.spectral_radius),
@@ -182,7 +183,6 @@ def table_to_json(t: GainTable) -> dict:
         "resistance_drag_nm_s2": _r(t.resistance_drag_nm_s2),
         "tuning": t.tuning,
         "provenance": t.provenance,
-        "C": _mat(tm.c_matrix()),
         "gears": [
             {"gear": g.gear, "ratio": g.ratio,
              "two_mass": {k: (_r(v) if isinstance(v, float) else v)
@@ -202,7 +202,7 @@ def write_table(t: GainTable, path: str | Path) -> None:
 
 
 def _mode_from_json(d: dict) -> ModeTable:
-    return ModeTable(Ad=np.array(d["Ad"]), Bd=np.array(d["Bd"]),
+    return ModeTable(Ad=np.array(d["Ad"]), Bd=np.array(d["Bd"]), C=np.array(d["C"]),
                      gains={k: np.array(v) for k, v in d["gains"].items()},
                      observable_states=int(d["observable_states"]),
                      spectral_radius=float(d["spectral_radius"]),

@@ -45,7 +45,8 @@ class TwoMassParams:
     b_total: float  # viscous losses reflected to the engine shaft
     b_wheel: float  # linear rolling-resistance term about the wheel axle (c_v part)
     slope_gain: float  # m g r_w: torque per rad of road slope
-    alpha: float  # backlash half-size, wheel side
+    alpha: float  # backlash half-size, wheel side: lumped backlash + clutch pre-damper zone
+    rim_share: float = 0.0  # β = k_drivel / k_tyres: share of the twist between rim and vehicle
 
 
 def reflection_factors(params: VehicleParams, gear: int) -> np.ndarray:
@@ -71,6 +72,24 @@ def derive_two_mass(params: VehicleParams, gear: int) -> TwoMassParams:
     ω gives ``1/k_drivel = Σ_j 1/(k_j ρ_j²)`` and ``c_drivel = k_drivel² Σ_j c_j ρ_j²/(k_j ρ_j²)²``.
     (Adding the dampers' reciprocals as if they stood alone would let the weakest damper of a
     stiff element dominate and make ``k/c`` in h(x) several times too large.)
+
+    Losses follow the same split as the inertias: the engine's and the transmission's (masses
+    1 and 4) act on the engine side, ``b_total = b_e + b_tr/i_tr²``; the final-drive loss acts
+    about the wheel axle on mass 7, downstream of the half shafts, so it belongs to the wheel
+    side (``b_wheel``, next to the ``c_v`` rolling term) and not into ``b_total``: reflected to
+    the engine it would be subtracted from the shaft torque, which carries it in the chain.
+
+    The backlash half-size ``α`` is the lumped backlash plus half the soft zone of the clutch
+    damper's pre-stage, at the wheel side: the main stage carries the torque, the pre-stage
+    (tens of N m over several degrees) is a near torque-free zone the engine crosses at every
+    torque reversal, just like the backlash, so the two are traversed together. Its width is
+    the distance between the zero crossings of the two outer (main-stage) lines of the damper
+    characteristic, divided by ``i_tr i_D``. (Clutch *stiffness* stays in ``k_drivel``.)
+
+    The measured wheel speed is the rim's (mass 7), which sits between the half shafts and the
+    tyres. With the rim's inertia neglected against the vehicle's, its angle is
+    ``θ_w + T/k_tyres = θ_w + β Δθ_elastic`` with ``β = k_drivel/k_tyres``; ``rim_share``
+    carries ``β`` for the output matrix of the contact mode (``design.gains``).
     """
     i_tr = params.gear_ratio(gear)
     i_d = params.transmission.final_drive_ratio
@@ -84,7 +103,7 @@ def derive_two_mass(params: VehicleParams, gear: int) -> TwoMassParams:
     c_drivel = k_drivel**2 * float(np.sum((c * rho2) / (k * rho2) ** 2))
     losses = params.losses_nm_s_rad
     # The final-drive loss acts about the wheel axle; reflected to the engine it is b/(i_tr i_D)².
-    b_total = losses.engine + losses.transmission / i_tr**2 + losses.final_drive / (i_tr * i_d) ** 2
+    b_total = losses.engine + losses.transmission / i_tr**2
     veh = params.vehicle
     m_g = veh.mass_kg * veh.gravity_m_s2
     r_w = veh.wheel_radius_m
@@ -96,10 +115,22 @@ def derive_two_mass(params: VehicleParams, gear: int) -> TwoMassParams:
         k_drivel=k_drivel,
         c_drivel=c_drivel,
         b_total=float(b_total),
-        b_wheel=m_g * veh.rolling_resistance * veh.rolling_speed_coeff_s_m * r_w**2,
+        b_wheel=(m_g * veh.rolling_resistance * veh.rolling_speed_coeff_s_m * r_w**2
+                 + losses.final_drive),
         slope_gain=m_g * r_w,
-        alpha=params.backlash.half_rad,
+        alpha=params.backlash.half_rad + 0.5 * clutch_soft_zone_rad(params) / (i_tr * i_d),
+        rim_share=k_drivel / params.stiffness_nm_rad.tyres,
     )
+
+
+def clutch_soft_zone_rad(params: VehicleParams) -> float:
+    """Width (rad, engine side) of the clutch damper's pre-stage zone: the distance between
+    the twists at which the outermost segments of the characteristic cross zero torque."""
+    x = params.clutch_damper.twist_rad
+    y = params.clutch_damper.torque_nm
+    hi = x[-1] - y[-1] * (x[-1] - x[-2]) / (y[-1] - y[-2])
+    lo = x[0] - y[0] * (x[1] - x[0]) / (y[1] - y[0])
+    return max(hi - lo, 0.0)
 
 
 def h_row(p: TwoMassParams) -> np.ndarray:
@@ -145,6 +176,22 @@ def c_matrix() -> np.ndarray:
     C = np.zeros((N_OUTPUTS, N_STATES))
     C[0, 0] = 1.0
     C[1, 1] = 1.0
+    return C
+
+
+def c_measured(p: TwoMassParams, mode: str) -> np.ndarray:
+    """What the sensors see in ``mode``: engine speed, and the *rim* speed.
+
+    ``c_matrix`` measures the lumped wheel side; the wheel-speed sensor sits on the rim, inside
+    the driveline compliance at the share ``β = rim_share`` from the vehicle end (see
+    ``derive_two_mass``), so in contact its speed is ``θ̇_w + β (θ̇_m/i − θ̇_w)`` (``θ̇_b = 0``).
+    In backlash the shaft carries no torque, the tyre untwists (within the ~18 Hz rim mode) and
+    the rim turns with the wheel side: ``c_matrix``.
+    """
+    C = c_matrix()
+    if mode == "contact":
+        C[1, 0] = p.rim_share / p.i_total
+        C[1, 1] = 1.0 - p.rim_share
     return C
 
 
