@@ -1,0 +1,270 @@
+"""End to end on real SocketCAN (vcan0), with can-utils as the peers that record and play logs.
+
+Selected with ``-m vcan``; `scripts/run-vcan-tests` runs them on the host where vcan0 exists and
+inside a user-mode Linux kernel where the host kernel has no CAN. They never skip: no vcan0 is a
+failure. System calls are slow inside UML, so nothing here asserts timing; accuracy bounds are
+relative to the offline replay of the same frames.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from driveline_rt.can.dbc import load_database
+from driveline_rt.can.logs import CanLogReader, write_candump_log
+from driveline_rt.cli.simulate import LOG_EPOCH_S, simulate_scenario
+from driveline_rt.evaluate import evaluate, load_csv
+from driveline_rt.params import default_config_dir
+from driveline_rt.pipeline import load_runtime
+from driveline_rt.replay import replay_frames
+from driveline_rt.service_config import load_service_config
+
+pytestmark = pytest.mark.vcan
+
+CONFIG_DIR = default_config_dir()
+CHANNEL = os.environ.get("DRIVELINE_VCAN", "vcan0")
+EST1_PGN = 0xFF40
+STATUS_PGN = 0xFF42
+
+
+@pytest.fixture(scope="module", autouse=True)
+def vcan_is_there():
+    try:
+        bus = can.Bus(interface="socketcan", channel=CHANNEL)
+    except Exception as exc:  # a missing vcan0 is a failure of the set-up, not a skip
+        pytest.fail(f"{CHANNEL} cannot be opened ({exc}); run these through scripts/run-vcan-tests")
+    bus.shutdown()
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "driveline_rt", *args]
+
+
+class _Notify:
+    """A fake systemd notify socket: tells us when the service is READY."""
+
+    def __init__(self) -> None:
+        self.name = f"driveline-rt-vcan-{uuid.uuid4().hex}"
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind("\0" + self.name)
+        self.sock.settimeout(1.0)
+
+    @property
+    def address(self) -> str:
+        return "@" + self.name
+
+    def wait_ready(self, proc: subprocess.Popen, timeout: float = 120.0) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if proc.poll() is not None:
+                raise AssertionError(f"service exited early: {proc.stderr.read()}")
+            try:
+                if self.sock.recv(512).startswith(b"READY=1"):
+                    return
+            except TimeoutError:
+                continue
+        raise AssertionError("service never sent READY=1")
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _start_service(config: Path, notify: _Notify, log_path: Path) -> subprocess.Popen:
+    env = dict(os.environ, NOTIFY_SOCKET=notify.address)
+    proc = subprocess.Popen(_cli("run", "--config", str(config), "--channel", CHANNEL),
+                            env=env, stderr=log_path.open("w"), stdout=subprocess.DEVNULL)
+    proc.stderr = log_path.open()  # read back through the same file
+    notify.wait_ready(proc)
+    return proc
+
+
+def _stop(proc: subprocess.Popen, timeout: float = 30.0) -> int:
+    proc.send_signal(signal.SIGTERM)
+    return proc.wait(timeout=timeout)
+
+
+def _start_candump(path: Path, pgns: tuple[int, ...] | None = None) -> subprocess.Popen:
+    # filters id:mask match the PGN at any priority and source address; none: record everything
+    spec = CHANNEL + ("," + ",".join(f"{(p << 8):08X}:03FFFF00" for p in pgns) if pgns else "")
+    proc = subprocess.Popen(["candump", "-L", spec], stdout=path.open("w"),
+                            stderr=subprocess.PIPE)
+    time.sleep(0.5)
+    assert proc.poll() is None, proc.stderr.read()
+    return proc
+
+
+def _decode_recording(path: Path, first_input_id: int | None = None):
+    """DRV_EST1 and DRV_STATUS rows of a candump recording, decoded with cantools; with
+    ``first_input_id`` also the time the replayed log's first frame was seen on the bus."""
+    db = load_database()
+    est1 = db.get_message_by_name("DRV_EST1")
+    status = db.get_message_by_name("DRV_STATUS")
+    rows, statuses = [], []
+    first_seen = None
+    for f in CanLogReader(path):
+        pgn = (f.can_id >> 8) & 0x3FFFF
+        if first_seen is None and f.can_id == first_input_id:
+            first_seen = f.t_s
+        if pgn == EST1_PGN:
+            rows.append((f.t_s, est1.decode(f.data, decode_choices=False)))
+        elif pgn == STATUS_PGN:
+            statuses.append((f.t_s, status.decode(f.data, decode_choices=False)))
+    if first_input_id is not None:
+        return rows, statuses, first_seen
+    return rows, statuses
+
+
+def _estimates(rows, t_shift: float) -> dict[str, np.ndarray]:
+    t = np.array([r[0] - t_shift for r in rows])
+    valid = np.array([r[1]["EstValid"] == 1 for r in rows])
+    torque = np.where(valid, [r[1]["EstShaftTorque"] for r in rows], np.nan)
+    slope = np.where(valid, [r[1]["EstRoadSlope"] for r in rows], np.nan)
+    mode = np.array([r[1]["EstMode"] for r in rows], dtype=float)
+    return {"t_s": t, "shaft_torque_nm": torque, "road_slope_rad": slope, "mode": mode,
+            "valid": valid.astype(float)}
+
+
+def _offline_figures(log: Path, truth: dict) -> dict:
+    rt = load_runtime(load_service_config(CONFIG_DIR / "service.toml"))
+    res = replay_frames(CanLogReader(log), rt.pipeline(), rt.config.config.loop.period_s)
+    rows = res.rows
+    est = {"t_s": np.array([r[0] for r in rows]),
+           "shaft_torque_nm": np.array([r[1] for r in rows]),
+           "road_slope_rad": np.array([r[2] for r in rows]),
+           "mode": np.array([r[3] for r in rows], dtype=float),
+           "valid": np.array([r[4] for r in rows], dtype=float)}
+    return evaluate(est, truth), est
+
+
+def _truth_dict(trace) -> dict:
+    return {"t_s": trace.t_s, "shaft_torque_nm": trace.shaft_torque_nm,
+            "road_slope_rad": trace.road_slope_rad,
+            "in_backlash": trace.in_backlash.astype(float), "gear": trace.gear.astype(float)}
+
+
+def test_sim_ecu_to_service_to_candump_matches_the_truth(tmp_path):
+    scenario = CONFIG_DIR / "scenarios" / "tipin_gear8.toml"
+    notify = _Notify()
+    service = _start_service(CONFIG_DIR / "service.toml", notify, tmp_path / "service.err")
+    rec = tmp_path / "outputs.log"
+    dump = _start_candump(rec, (EST1_PGN, STATUS_PGN))
+    truth_csv = tmp_path / "truth.csv"
+    try:
+        ecu = subprocess.run(_cli("sim-ecu", "--channel", CHANNEL, "--scenario", str(scenario),
+                                  "--truth", str(truth_csv)),
+                             capture_output=True, text=True, timeout=300)
+        assert ecu.returncode == 0, ecu.stderr
+        time.sleep(0.3)
+    finally:
+        dump.send_signal(signal.SIGINT)
+        dump.wait(10)
+        rc = _stop(service)
+        notify.close()
+    err = (tmp_path / "service.err").read_text()
+    assert rc == 0, err
+    assert "Traceback" not in err
+    rows, statuses = _decode_recording(rec)
+    assert len(rows) > 1000, "the service published DRV_EST1 on every tick"
+    assert statuses, "and DRV_STATUS"
+    assert statuses[-1][1]["FramesRejected"] == 0
+    truth = load_csv(truth_csv, ("t_s", "t_wall_s", "shaft_torque_nm"))
+    wall0 = float(truth["t_wall_s"][0] - truth["t_s"][0])
+    live = evaluate(_estimates(rows, wall0), truth)
+    _, trace, frames = simulate_scenario(scenario)
+    log = tmp_path / "same.log"
+    write_candump_log(log, ((LOG_EPOCH_S + t, c, True, False, d) for t, c, d in frames))
+    offline, _ = _offline_figures(log, _truth_dict(trace))
+    print(f"live on {CHANNEL}: {live}\noffline: {offline}")
+    assert live["valid_fraction"] > 0.9
+    # the same accuracy as offline, give or take what live timing costs
+    assert live["torque_rms_pct_of_peak"] <= 1.5 * offline["torque_rms_pct_of_peak"] + 1.0
+
+
+def test_canplayer_replay_of_a_simulated_log_gives_what_offline_replay_gives(tmp_path):
+    scenario = CONFIG_DIR / "scenarios" / "tipin_gear4.toml"
+    _, trace, frames = simulate_scenario(scenario)
+    log = tmp_path / "sim.log"
+    write_candump_log(log, ((LOG_EPOCH_S + t, c, True, False, d) for t, c, d in frames),
+                      channel=CHANNEL)
+    notify = _Notify()
+    service = _start_service(CONFIG_DIR / "service.toml", notify, tmp_path / "service.err")
+    rec = tmp_path / "outputs.log"
+    dump = _start_candump(rec)
+    try:
+        play = subprocess.run(["canplayer", "-I", str(log)], capture_output=True, text=True,
+                              timeout=300)
+        assert play.returncode == 0, play.stderr
+        time.sleep(0.3)
+    finally:
+        dump.send_signal(signal.SIGINT)
+        dump.wait(10)
+        rc = _stop(service)
+        notify.close()
+    assert rc == 0, (tmp_path / "service.err").read_text()
+    first = next(iter(CanLogReader(log)))
+    rows, _, seen = _decode_recording(rec, first.can_id)
+    assert seen is not None
+    # align the live recording on the moment the log's first frame went onto the bus
+    live = _estimates(rows, seen - (first.t_s - LOG_EPOCH_S))
+    offline_fig, offline = _offline_figures(log, _truth_dict(trace))
+    live_fig = evaluate(live, _truth_dict(trace))
+    print(f"live: {live_fig}\noffline: {offline_fig}")
+    assert live_fig["valid_fraction"] > 0.9
+    assert live_fig["torque_rms_pct_of_peak"] <= 1.5 * offline_fig["torque_rms_pct_of_peak"] + 1.0
+    # the two estimate series agree where both are valid (after aligning on the truth)
+    both = np.interp(live["t_s"], offline["t_s"], offline["shaft_torque_nm"])
+    ok = np.isfinite(live["shaft_torque_nm"]) & np.isfinite(both) & (live["t_s"] > 2.0)
+    peak = offline_fig["torque_peak_nm"]
+    diff = np.sqrt(np.mean((live["shaft_torque_nm"][ok] - both[ok]) ** 2))
+    assert diff < 0.08 * peak
+
+
+def test_real_truck_log_replays_without_errors_valid_only_while_a_gear_is_engaged(
+        tmp_path, shared_dir):
+    src = shared_dir / "data" / "real-truck" / "normal-drive.log"
+    # the recording is candump's screen format: canplayer reads only -L, so convert it first
+    log = tmp_path / "real.log"
+    n = write_candump_log(log, CanLogReader(src), channel=CHANNEL)
+    assert n == 19957
+    config = CONFIG_DIR / "service_real_truck.toml"
+    notify = _Notify()
+    service = _start_service(config, notify, tmp_path / "service.err")
+    rec = tmp_path / "outputs.log"
+    dump = _start_candump(rec)
+    try:
+        play = subprocess.run(["canplayer", "-I", str(log)], capture_output=True, text=True,
+                              timeout=300)
+        assert play.returncode == 0, play.stderr
+        time.sleep(0.3)
+    finally:
+        dump.send_signal(signal.SIGINT)
+        dump.wait(10)
+        rc = _stop(service)
+        notify.close()
+    err = (tmp_path / "service.err").read_text()
+    assert rc == 0, err
+    assert "Traceback" not in err and "ERROR" not in err
+    first = next(iter(CanLogReader(log)))
+    rows, statuses, seen = _decode_recording(rec, first.can_id)
+    assert statuses and statuses[-1][1]["FramesRejected"] == 0
+    est = _estimates(rows, seen - first.t_s)
+    t, valid, mode = est["t_s"], est["valid"].astype(bool), est["mode"]
+    # shift in process at about 4.8-6.0 s and 9.0-10.3 s; converter unlocked for the first 1.2 s
+    for a, b in ((5.0, 5.8), (9.2, 10.1), (0.2, 1.0)):
+        window = (t > a) & (t < b)
+        assert window.any()
+        assert not valid[window].any(), f"a torque claimed during {a}-{b} s"
+        assert np.all(mode[window] >= 2)
+    steady = (t > 12.0) & (t < 28.0)
+    assert valid[steady].mean() > 0.95, "valid in gear 4 with the converter locked"
