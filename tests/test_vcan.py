@@ -153,18 +153,18 @@ def _truth_dict(trace) -> dict:
             "in_backlash": trace.in_backlash.astype(float), "gear": trace.gear.astype(float)}
 
 
-def test_sim_ecu_to_service_to_candump_matches_the_truth(tmp_path):
-    scenario = CONFIG_DIR / "scenarios" / "tipin_gear8.toml"
+def _through_service(tmp_path: Path, config: Path, peer: list[str],
+                     pgns: tuple[int, ...] | None = None) -> tuple[str, Path]:
+    """Start the service on vcan0 and candump, run ``peer`` (the frames' source) to its end,
+    stop both, and return the service's stderr and the recording. The service must exit 0 on
+    SIGTERM and log no traceback."""
     notify = _Notify()
-    service = _start_service(CONFIG_DIR / "service.toml", notify, tmp_path / "service.err")
+    service = _start_service(config, notify, tmp_path / "service.err")
     rec = tmp_path / "outputs.log"
-    dump = _start_candump(rec, (EST1_PGN, STATUS_PGN))
-    truth_csv = tmp_path / "truth.csv"
+    dump = _start_candump(rec, pgns)
     try:
-        ecu = subprocess.run(_cli("sim-ecu", "--channel", CHANNEL, "--scenario", str(scenario),
-                                  "--truth", str(truth_csv)),
-                             capture_output=True, text=True, timeout=300)
-        assert ecu.returncode == 0, ecu.stderr
+        done = subprocess.run(peer, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
         time.sleep(0.3)
     finally:
         dump.send_signal(signal.SIGINT)
@@ -174,6 +174,17 @@ def test_sim_ecu_to_service_to_candump_matches_the_truth(tmp_path):
     err = (tmp_path / "service.err").read_text()
     assert rc == 0, err
     assert "Traceback" not in err
+    return err, rec
+
+
+def test_sim_ecu_to_service_to_candump_matches_the_truth(tmp_path):
+    scenario = CONFIG_DIR / "scenarios" / "tipin_gear8.toml"
+    truth_csv = tmp_path / "truth.csv"
+    _, rec = _through_service(
+        tmp_path, CONFIG_DIR / "service.toml",
+        _cli("sim-ecu", "--channel", CHANNEL, "--scenario", str(scenario), "--truth",
+             str(truth_csv)),
+        pgns=(EST1_PGN, STATUS_PGN))
     rows, statuses = _decode_recording(rec)
     assert len(rows) > 1000, "the service published DRV_EST1 on every tick"
     assert statuses, "and DRV_STATUS"
@@ -197,21 +208,8 @@ def test_canplayer_replay_of_a_simulated_log_gives_what_offline_replay_gives(tmp
     log = tmp_path / "sim.log"
     write_candump_log(log, ((LOG_EPOCH_S + t, c, True, False, d) for t, c, d in frames),
                       channel=CHANNEL)
-    notify = _Notify()
-    service = _start_service(CONFIG_DIR / "service.toml", notify, tmp_path / "service.err")
-    rec = tmp_path / "outputs.log"
-    dump = _start_candump(rec)
-    try:
-        play = subprocess.run(["canplayer", "-I", str(log)], capture_output=True, text=True,
-                              timeout=300)
-        assert play.returncode == 0, play.stderr
-        time.sleep(0.3)
-    finally:
-        dump.send_signal(signal.SIGINT)
-        dump.wait(10)
-        rc = _stop(service)
-        notify.close()
-    assert rc == 0, (tmp_path / "service.err").read_text()
+    _, rec = _through_service(tmp_path, CONFIG_DIR / "service.toml",
+                              ["canplayer", "-I", str(log)])
     first = next(iter(CanLogReader(log)))
     rows, _, seen = _decode_recording(rec, first.can_id)
     assert seen is not None
@@ -237,24 +235,9 @@ def test_real_truck_log_replays_without_errors_valid_only_while_a_gear_is_engage
     log = tmp_path / "real.log"
     n = write_candump_log(log, CanLogReader(src), channel=CHANNEL)
     assert n == 19957
-    config = CONFIG_DIR / "service_real_truck.toml"
-    notify = _Notify()
-    service = _start_service(config, notify, tmp_path / "service.err")
-    rec = tmp_path / "outputs.log"
-    dump = _start_candump(rec)
-    try:
-        play = subprocess.run(["canplayer", "-I", str(log)], capture_output=True, text=True,
-                              timeout=300)
-        assert play.returncode == 0, play.stderr
-        time.sleep(0.3)
-    finally:
-        dump.send_signal(signal.SIGINT)
-        dump.wait(10)
-        rc = _stop(service)
-        notify.close()
-    err = (tmp_path / "service.err").read_text()
-    assert rc == 0, err
-    assert "Traceback" not in err and "ERROR" not in err
+    err, rec = _through_service(tmp_path, CONFIG_DIR / "service_real_truck.toml",
+                                ["canplayer", "-I", str(log)])
+    assert "ERROR" not in err
     first = next(iter(CanLogReader(log)))
     rows, statuses, seen = _decode_recording(rec, first.can_id)
     assert statuses and statuses[-1][1]["FramesRejected"] == 0
