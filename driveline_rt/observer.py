@@ -10,7 +10,9 @@ Per tick, in filter form (see ``design.gains``):
 1. select the mode by Eq. (7) on the prior estimate (ERRATA reading): at ``θ_b = −α`` contact
    while ``h(x) < 0``; at ``θ_b = +α`` contact while ``h(x) > 0``; inside the backlash always
    backlash mode;
-2. correct with that mode's gain for the measurements that are new this tick (the gains of the
+2. correct with that mode's gain for the measurements that are new this tick, the innovation
+   taken against ``C x + D u`` of the table (the wheel sensor is on the rim, inside the
+   compliance; the engine speed is on average half a tick old; ``design.table``) (the gains of the
    unobservable states are zero: θ_b is held in contact; Δθ and θ_b are not corrected in
    backlash, where the prediction propagates them by Eqs. (12)–(13));
 3. publish the shaft torque of Eq. (3), ``k (Δθ − θ_b) + c (θ̇_m/i − θ̇_w − θ̇_b)``, which is
@@ -31,14 +33,15 @@ _SUBSETS = ("both", "engine", "wheel")
 class _ModeCoeffs:
     """One gear × mode of the table as flat float tuples (row-major)."""
 
-    __slots__ = ("Ad", "Bd", "cw0", "cw1", "gains")
+    __slots__ = ("Ad", "Bd", "C", "D", "gains")
 
     def __init__(self, mode_table, n_states: int = 6) -> None:
         self.Ad = tuple(float(v) for row in mode_table.Ad for v in row)
         self.Bd = tuple(float(v) for row in mode_table.Bd for v in row)
-        # measured wheel (rim) speed = cw0·θ̇_m + cw1·θ̇_w (two_mass.c_measured)
-        self.cw0 = float(mode_table.C[1][0])
-        self.cw1 = float(mode_table.C[1][1])
+        # predicted measurements y = C x + D u: the rim speed (two_mass.c_measured), taken
+        # half a tick before the tick on average (design.table.delayed_output)
+        self.C = tuple(float(v) for row in mode_table.C for v in row)
+        self.D = tuple(float(v) for row in mode_table.D for v in row)
         self.gains = tuple(
             tuple(float(v) for row in mode_table.gains[s] for v in row) for s in _SUBSETS
         )
@@ -112,6 +115,8 @@ class HybridObserver:
         self._slope_known = False
         self._div_count = 0
         self._last_torque = 0.0
+        self._u_prev = 0.0  # inputs held over the last prediction (for the delayed outputs)
+        self._res_prev = 0.0
 
     def reset(self) -> None:
         """Forget everything, including the slope estimate."""
@@ -173,8 +178,14 @@ class HybridObserver:
         w_new = inp.wheel_speed_new
         if e_new or w_new:
             K = co.gains[0 if (e_new and w_new) else (1 if e_new else 2)]
-            r0 = we - x[0] if e_new else 0.0
-            r1 = ww - (co.cw0 * x[0] + co.cw1 * x[1]) if w_new else 0.0
+            c = co.C
+            d = co.D
+            u0 = self._u_prev
+            u1 = self._res_prev
+            r0 = (we - (c[0] * x[0] + c[1] * x[1] + c[2] * x[2] + c[3] * x[3] + c[4] * x[4]
+                        + c[5] * x[5] + d[0] * u0 + d[1] * u1)) if e_new else 0.0
+            r1 = (ww - (c[6] * x[0] + c[7] * x[1] + c[8] * x[2] + c[9] * x[3] + c[10] * x[4]
+                        + c[11] * x[5] + d[2] * u0 + d[3] * u1)) if w_new else 0.0
             x[0] += K[0] * r0 + K[1] * r1
             x[1] += K[2] * r0 + K[3] * r1
             x[2] += K[4] * r0 + K[5] * r1
@@ -217,10 +228,11 @@ class HybridObserver:
         out.resets = self.resets
 
         # 4. Prediction.
-        res = -(self._roll if ww > 0.0 else (-self._roll if ww < 0.0 else 0.0)) \
-            - self._drag * ww * abs(ww)
+        res = self._resistance(ww)
         tb = x[3]
         self._predict(co, u, res)
+        self._u_prev = u
+        self._res_prev = res
         if not self.hybrid:
             x[3] = 0.0
         elif contact:
@@ -250,6 +262,11 @@ class HybridObserver:
         x[5] = (a[30] * x0 + a[31] * x1 + a[32] * x2 + a[33] * x3 + a[34] * x4 + a[35] * x5
                 + b[10] * u0 + b[11] * u1)
 
+    def _resistance(self, ww: float) -> float:
+        """Known input of the wheel side: rolling resistance and air drag (N m, load < 0)."""
+        roll = self._roll if ww > 0.0 else (-self._roll if ww < 0.0 else 0.0)
+        return -roll - self._drag * ww * abs(ww)
+
     def _ratio_matches(self, g: _GearCoeffs, inp: ObserverInputs, we: float, ww: float) -> bool:
         """Is the driveline really in gear ``g``: the reported ratio and the speed ratio agree?"""
         r = inp.gear_ratio
@@ -277,6 +294,8 @@ class HybridObserver:
         if not self._slope_known:
             x[4] = 0.0
         x[5] = 0.0
+        self._u_prev = u
+        self._res_prev = self._resistance(ww)
         self._slope_known = True
         self._need_init = False
         self._div_count = 0
@@ -313,8 +332,7 @@ class HybridObserver:
             x[1] += K[3] * r1
             x[4] += K[9] * r1
             x[5] += K[11] * r1
-        res = -(self._roll if ww > 0.0 else (-self._roll if ww < 0.0 else 0.0)) \
-            - self._drag * ww * abs(ww)
+        res = self._resistance(ww)
         a = co.Ad
         b = co.Bd
         x1, x4, x5 = x[1], x[4], x[5]

@@ -172,3 +172,31 @@ def test_design_json_reports_every_gear(tmp_path, capsys):
         assert g["backlash"]["observable_states"] == 4
         assert g["contact"]["spectral_radius"] < 1 and g["backlash"]["spectral_radius"] < 1
     assert load_table(out).n_gears == 12
+
+
+def test_delayed_output_matches_the_scalar_closed_form():
+    # x' = a x + b u, y = x(t - d): y = e^{-a d} x - e^{-a d} (e^{a d} - 1) b/a u
+    a, b, d = -3.0, 2.0, 0.005
+    C, D = dg_table_delayed(np.array([[a]]), np.array([[b]]), np.array([[1.0]]), (d,))
+    assert C[0, 0] == pytest.approx(math.exp(-a * d), rel=1e-12)
+    assert D[0, 0] == pytest.approx(-(1 - math.exp(-a * d)) * b / a, rel=1e-10)
+    C0, D0 = dg_table_delayed(np.array([[a]]), np.array([[b]]), np.array([[1.0]]), (0.0,))
+    assert C0[0, 0] == 1.0 and D0[0, 0] == 0.0
+
+
+def dg_table_delayed(*args):
+    from driveline_rt.design.table import delayed_output
+    return delayed_output(*args)
+
+
+def test_engine_speed_is_back_dated_half_a_tick_and_the_rim_row_is_the_model_s(table):
+    assert table.settings.engine_speed_delay_s == pytest.approx(0.005)
+    assert table.settings.wheel_speed_delay_s == 0.0
+    g = table.gear(4)
+    p = g.two_mass
+    np.testing.assert_allclose(g.contact.C[1], tm.c_measured(p, "contact")[1], rtol=1e-12)
+    np.testing.assert_allclose(g.backlash.C[1], tm.c_matrix()[1], rtol=1e-12)
+    # the engine speed half a tick ago: the engine-side acceleration over 5 ms taken back
+    A = tm.a_contact(p)
+    assert g.contact.C[0, 2] == pytest.approx(-A[0, 2] * 0.005, rel=0.02)
+    assert g.contact.D[0, 0] == pytest.approx(-0.005 / p.j_engine_side, rel=0.02)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import scipy.linalg
 
 from .. import __version__
 from ..errors import ConfigError, GainTableMismatch
@@ -30,20 +31,43 @@ _SIG_DIGITS = 15  # rounding on write makes the file reproducible across BLAS bu
 
 @dataclass(frozen=True)
 class DesignSettings:
+    """What the design assumes about the loop and the bus.
+
+    ``*_delay_s`` is the age of a measurement when the observer uses it. A measurement is used
+    on the first tick after it arrived, so its age is uniform over one loop period whatever its
+    message period: mean ``period_s/2``, the default for the engine speed. The wheel speed's
+    default is 0: back-dating it through the wheel-side model made the slope estimate follow
+    the rim's own vibration (the tyre/rim mode the two-mass model lacks) and doubled the slope
+    error on the grade profile (benchmarks/accuracy.md).
+    """
+
     period_s: float
     engine_speed_period_s: float = 0.01
     wheel_speed_period_s: float = 0.02
+    engine_speed_delay_s: float | None = None
+    wheel_speed_delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.engine_speed_delay_s is None:
+            object.__setattr__(self, "engine_speed_delay_s", 0.5 * self.period_s)
+
+    @property
+    def delays_s(self) -> tuple[float, float]:
+        return (float(self.engine_speed_delay_s), float(self.wheel_speed_delay_s))
 
     def as_dict(self) -> dict:
         return {"period_s": self.period_s, "engine_speed_period_s": self.engine_speed_period_s,
-                "wheel_speed_period_s": self.wheel_speed_period_s}
+                "wheel_speed_period_s": self.wheel_speed_period_s,
+                "engine_speed_delay_s": self.engine_speed_delay_s,
+                "wheel_speed_delay_s": self.wheel_speed_delay_s}
 
 
 @dataclass(frozen=True)
 class ModeTable:
     Ad: np.ndarray  # (6, 6)
     Bd: np.ndarray  # (6, 2)
-    C: np.ndarray  # (2, 6) measured outputs of this mode (``two_mass.c_measured``)
+    C: np.ndarray  # (2, 6) y = C x_k + D u: rim speed, measurements ``delays_s`` old
+    D: np.ndarray  # (2, 2)
     gains: dict[str, np.ndarray]  # "both" | "engine" | "wheel" → (6, 2) filter-form gains
     observable_states: int
     spectral_radius: float
@@ -98,11 +122,32 @@ def default_settings(params: VehicleParams) -> DesignSettings:
     return DesignSettings(period_s=params.observer.period_s)
 
 
+def delayed_output(A: np.ndarray, B: np.ndarray, C: np.ndarray,
+                   delays_s: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Output matrices of measurements taken ``delays_s[j]`` (per output) before the tick,
+    in terms of the tick's state.
+
+    With the input ``u`` held over the interval,
+    ``x(t_k) = e^{A a} x(t_k − a) + Γ(a) u``, ``Γ(a) = ∫₀ᵃ e^{Aσ} dσ B``, so row ``j`` is
+
+    .. math:: y_j = C_j x(t_k − a_j) = C_j e^{−A a_j} x(t_k) − C_j e^{−A a_j} Γ(a_j) u
+    """
+    Cd = C.astype(float).copy()
+    Dd = np.zeros((C.shape[0], B.shape[1]))
+    for j, a in enumerate(delays_s):
+        if a > 0.0:
+            back = np.linalg.inv(scipy.linalg.expm(A * a))
+            _, gamma = zoh(A, B, a)
+            Cd[j] = C[j] @ back
+            Dd[j] = -C[j] @ back @ gamma
+    return Cd, Dd
+
+
 def _design_mode(p: tm.TwoMassParams, mode: str, params: VehicleParams,
                  settings: DesignSettings) -> ModeTable:
     A = tm.a_contact(p) if mode == "contact" else tm.a_backlash(p)
     B = tm.b_matrix(p)
-    C = tm.c_measured(p, mode)
+    C, D = delayed_output(A, B, tm.c_measured(p, mode), settings.delays_s)
     tuning = getattr(params.observer, mode)
     red = minimal_realisation(mode, A, B, C)
     Ad_r, _ = zoh(red.A, red.B, settings.period_s)
@@ -114,7 +159,7 @@ def _design_mode(p: tm.TwoMassParams, mode: str, params: VehicleParams,
     kd = periodic_kalman(Ad_r, red.C, Qd, R, pattern)
     Ad, Bd = zoh(A, B, settings.period_s)
     gains = {name: pad_gain(kd.gains[name], red.kept, tm.N_STATES) for name in SUBSETS}
-    return ModeTable(Ad=Ad, Bd=Bd, C=C, gains=gains, observable_states=observable_states(A, C),
+    return ModeTable(Ad=Ad, Bd=Bd, C=C, D=D, gains=gains, observable_states=observable_states(A, C),
                      spectral_radius=kd.spectral_radius,
                      periodic_spectral_radius=kd.periodic_spectral_radius)
 
@@ -163,7 +208,7 @@ def _mat(a: np.ndarray) -> list:
 
 
 def _mode_to_json(m: ModeTable) -> dict:
-    return {"Ad": _mat(m.Ad), "Bd": _mat(m.Bd), "C": _mat(m.C),
+    return {"Ad": _mat(m.Ad), "Bd": _mat(m.Bd), "C": _mat(m.C), "D": _mat(m.D),
             "gains": {k: _mat(v) for k, v in m.gains.items()},
             "observable_states": m.observable_states,
             "spectral_radius": _r(m.spectral_radius),
@@ -203,6 +248,7 @@ def write_table(t: GainTable, path: str | Path) -> None:
 
 def _mode_from_json(d: dict) -> ModeTable:
     return ModeTable(Ad=np.array(d["Ad"]), Bd=np.array(d["Bd"]), C=np.array(d["C"]),
+                     D=np.array(d["D"]),
                      gains={k: np.array(v) for k, v in d["gains"].items()},
                      observable_states=int(d["observable_states"]),
                      spectral_radius=float(d["spectral_radius"]),
