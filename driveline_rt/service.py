@@ -120,51 +120,60 @@ class Service:
         keeper = self.keeper = RateKeeper(self.period_s, self._clock)
         if duration_s is not None:
             max_ticks = round(duration_s / self.period_s)
-        pipe = self.pipeline
-        tick = pipe.tick
-        inputs = pipe.inputs
-        counters = self.counters
-        enc = self.encoder
-        est1, est2, status = self._msg_est1, self._msg_est2, self._msg_status
         self.notifier.ready(f"running at {1 / self.period_s:.0f} Hz on {self.bus.channel_info}")
         log.info("service started: %.1f ms loop, observer %s, SA 0x%02X",
-                 self.period_s * 1e3, self.cfg.loop.observer, enc.source_address)
-        n = 0
+                 self.period_s * 1e3, self.cfg.loop.observer, self.encoder.source_address)
+        wait = self._wait_for_deadline
+        start_tick = keeper.start_tick
+        tick = self.tick
+        counters = self.counters
+        first = counters.ticks
         while not self._stop.is_set():
-            self._wait_for_deadline(keeper)
-            t_ns = keeper.start_tick()
-            self._drain()
-            if self.stall_hook is not None:
-                self.stall_hook()
-            t = t_ns * 1e-9
-            out = tick(t)
-            n += 1
-            counters.ticks = n
-            if n % self._est1_every == 0:
-                est1.data = enc.encode_est1(out, inputs.invalid_inputs)
-                self._send(est1, t)
-            if n % self._est2_every == 0:
-                est2.data = enc.encode_est2(out)
-                self._send(est2, t)
-            if n % self._status_every == 0:
-                status.data = enc.encode_status(
-                    pipe.decoder.counters, stale_inputs=pipe.sampler.stale_inputs,
-                    overruns=keeper.overruns, observer_resets=pipe.observer.resets,
-                    frames_out_dropped=counters.frames_out_dropped,
-                    bus_errors=counters.bus_errors)
-                self._send(status, t)
-            if keeper.overruns != self._overruns_logged:
-                self._log_overruns(t_ns)
-            if self._watchdog_every and n % self._watchdog_every == 0:
-                self._maybe_ping_watchdog()
-            if n % self._counters_every == 0:
-                self.log_counters()
-            if max_ticks is not None and n >= max_ticks:
+            wait(keeper)
+            tick(start_tick())
+            if max_ticks is not None and counters.ticks - first >= max_ticks:
                 break
         self.notifier.stopping()
         self.log_counters()
-        log.info("service stopped after %d ticks", n)
+        log.info("service stopped after %d ticks", counters.ticks - first)
         return 0
+
+    def tick(self, t_ns: int) -> None:
+        """One tick once its deadline ``t_ns`` has passed: drain, step, publish, watchdog.
+
+        ``run`` calls it; the benchmark times it on its own (``keeper`` must be set)."""
+        pipe = self.pipeline
+        counters = self.counters
+        enc = self.encoder
+        keeper = self.keeper
+        self._drain()
+        if self.stall_hook is not None:
+            self.stall_hook()
+        t = t_ns * 1e-9
+        out = pipe.tick(t)
+        n = counters.ticks = counters.ticks + 1
+        if n % self._est1_every == 0:
+            est1 = self._msg_est1
+            est1.data = enc.encode_est1(out, pipe.inputs.invalid_inputs)
+            self._send(est1, t)
+        if n % self._est2_every == 0:
+            est2 = self._msg_est2
+            est2.data = enc.encode_est2(out)
+            self._send(est2, t)
+        if n % self._status_every == 0:
+            status = self._msg_status
+            status.data = enc.encode_status(
+                pipe.decoder.counters, stale_inputs=pipe.sampler.stale_inputs,
+                overruns=keeper.overruns, observer_resets=pipe.observer.resets,
+                frames_out_dropped=counters.frames_out_dropped,
+                bus_errors=counters.bus_errors)
+            self._send(status, t)
+        if keeper.overruns != self._overruns_logged:
+            self._log_overruns(t_ns)
+        if self._watchdog_every and n % self._watchdog_every == 0:
+            self._maybe_ping_watchdog()
+        if n % self._counters_every == 0:
+            self.log_counters()
 
     def _wait_for_deadline(self, keeper: RateKeeper) -> None:
         fd = self._fd
