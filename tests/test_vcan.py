@@ -184,8 +184,15 @@ def test_sim_ecu_to_service_to_candump_matches_the_truth(tmp_path):
         tmp_path, CONFIG_DIR / "service.toml",
         _cli("sim-ecu", "--channel", CHANNEL, "--scenario", str(scenario), "--truth",
              str(truth_csv)),
-        pgns=(EST1_PGN, STATUS_PGN))
+        pgns=None)
     rows, statuses = _decode_recording(rec)
+    # the simulated ECUs send from the source addresses a real truck uses, EC1 as a BAM
+    recorded = list(CanLogReader(rec))
+    sources = {(f.can_id >> 8) & 0x3FFFF: f.can_id & 0xFF for f in recorded}
+    assert sources[0xF004] == 0x00 and sources[0xF002] == 0x03 and sources[0xF005] == 0x03
+    assert sources[0xFE6E] == 0x0B and sources[0xFEBF] == 0x0B
+    bam = [f for f in recorded if (f.can_id >> 8) & 0x3FF00 == 0xEC00 and f.data[0] == 0x20]
+    assert bam and bam[0].data[5:8] == bytes((0xE3, 0xFE, 0x00)), "EC1 announced by TP.CM BAM"
     assert len(rows) > 1000, "the service published DRV_EST1 on every tick"
     assert statuses, "and DRV_STATUS"
     assert statuses[-1][1]["FramesRejected"] == 0
@@ -251,3 +258,28 @@ def test_real_truck_log_replays_without_errors_valid_only_while_a_gear_is_engage
         assert np.all(mode[window] >= 2)
     steady = (t > 12.0) & (t < 28.0)
     assert valid[steady].mean() > 0.95, "valid in gear 4 with the converter locked"
+
+
+def test_replay_onto_the_bus_puts_the_logs_frames_out_in_order_like_canplayer(tmp_path):
+    scenario = CONFIG_DIR / "scenarios" / "tipin_gear1.toml"
+    _, _, frames = simulate_scenario(scenario)
+    frames = [f for f in frames if f[0] < 3.0]
+    log = tmp_path / "short.log"
+    write_candump_log(log, ((LOG_EPOCH_S + t, c, True, False, d) for t, c, d in frames),
+                      channel=CHANNEL)
+    rec = tmp_path / "rec.log"
+    dump = _start_candump(rec)
+    try:
+        done = subprocess.run(_cli("replay", str(log), "--channel", CHANNEL),
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+        time.sleep(0.3)
+    finally:
+        dump.send_signal(signal.SIGINT)
+        dump.wait(10)
+    got = [(f.can_id, f.data) for f in CanLogReader(rec)]
+    want = [(c, d) for _, c, d in frames]
+    assert got == want
+    # paced like the original: the recording spans about what the log spans
+    stamps = [f.t_s for f in CanLogReader(rec)]
+    assert stamps[-1] - stamps[0] > 0.8 * (frames[-1][0] - frames[0][0])
