@@ -27,6 +27,10 @@ import math
 from .design.table import GainTable, GearTable
 from .signals import Mode, ObserverInputs, ObserverOutputs
 
+_isfinite = math.isfinite
+_CONTACT, _BACKLASH = int(Mode.CONTACT), int(Mode.BACKLASH)
+_DECOUPLED, _INVALID = int(Mode.DECOUPLED), int(Mode.INVALID)
+
 _SUBSETS = ("both", "engine", "wheel")
 
 
@@ -131,13 +135,19 @@ class HybridObserver:
     # -- the step ----------------------------------------------------------------------------
 
     def step(self, inp: ObserverInputs, out: ObserverOutputs) -> None:
-        """Advance one loop period; see the module docstring."""
+        """Advance one loop period; see the module docstring.
+
+        The state lives in locals for the whole step and every coefficient is read once: in
+        CPython each attribute or item access costs about as much as a multiply-add, and the
+        step is on the hot path of every tick. The prediction is ``x ← A_d x + B_d u`` written
+        out row by row, each sum in column order.
+        """
         we = inp.engine_speed_rad_s
         ww = inp.wheel_speed_rad_s
         u = inp.engine_torque_nm
-        if not (inp.valid and math.isfinite(we) and math.isfinite(ww) and math.isfinite(u)):
+        if not (inp.valid and _isfinite(we) and _isfinite(ww) and _isfinite(u)):
             self._need_init = True
-            self._publish_invalid(out, int(Mode.INVALID))
+            self._publish_invalid(out, _INVALID)
             return
         gear = inp.gear
         g = self._gears[gear - 1] if 1 <= gear <= self._n_gears else None
@@ -146,26 +156,26 @@ class HybridObserver:
         if g is None or not inp.coupled or not self._ratio_matches(g, inp, we, ww):
             self._track_slope_decoupled(inp, ww)
             self._need_init = True
-            self._publish_invalid(out, int(Mode.DECOUPLED))
+            self._publish_invalid(out, _DECOUPLED)
             return
 
         x = self.x
         if self._need_init:
             self._initialise(g, u, we, ww)
-        elif g is not self._gears[self.gear - 1]:
+        elif gear != self.gear:
             self._change_gear(g, we)
         self.gear = gear
         alpha = g.alpha
         kc = g.kc
         i_tot = g.i_total
+        x0, x1, x2, x3, x4, x5 = x
 
         # 1. Eq. (7) on the prior.
         if self.hybrid:
-            h = x[0] / i_tot - x[1] + kc * (x[2] - x[3])
-            tb = x[3]
-            if tb >= alpha:
+            h = x0 / i_tot - x1 + kc * (x2 - x3)
+            if x3 >= alpha:
                 contact = h > 0.0
-            elif tb <= -alpha:
+            elif x3 <= -alpha:
                 contact = h < 0.0
             else:
                 contact = False
@@ -182,16 +192,16 @@ class HybridObserver:
             d = co.D
             u0 = self._u_prev
             u1 = self._res_prev
-            r0 = (we - (c[0] * x[0] + c[1] * x[1] + c[2] * x[2] + c[3] * x[3] + c[4] * x[4]
-                        + c[5] * x[5] + d[0] * u0 + d[1] * u1)) if e_new else 0.0
-            r1 = (ww - (c[6] * x[0] + c[7] * x[1] + c[8] * x[2] + c[9] * x[3] + c[10] * x[4]
-                        + c[11] * x[5] + d[2] * u0 + d[3] * u1)) if w_new else 0.0
-            x[0] += K[0] * r0 + K[1] * r1
-            x[1] += K[2] * r0 + K[3] * r1
-            x[2] += K[4] * r0 + K[5] * r1
-            x[3] += K[6] * r0 + K[7] * r1
-            x[4] += K[8] * r0 + K[9] * r1
-            x[5] += K[10] * r0 + K[11] * r1
+            r0 = (we - (c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + c[4] * x4
+                        + c[5] * x5 + d[0] * u0 + d[1] * u1)) if e_new else 0.0
+            r1 = (ww - (c[6] * x0 + c[7] * x1 + c[8] * x2 + c[9] * x3 + c[10] * x4
+                        + c[11] * x5 + d[2] * u0 + d[3] * u1)) if w_new else 0.0
+            x0 += K[0] * r0 + K[1] * r1
+            x1 += K[2] * r0 + K[3] * r1
+            x2 += K[4] * r0 + K[5] * r1
+            x3 += K[6] * r0 + K[7] * r1
+            x4 += K[8] * r0 + K[9] * r1
+            x5 += K[10] * r0 + K[11] * r1
             if (e_new and abs(r0) > self._div_e) or (w_new and abs(r1) > self._div_w):
                 self._div_count += 1
                 if self._div_count >= self._div_ticks:
@@ -200,67 +210,62 @@ class HybridObserver:
                     self._need_init = True
             else:
                 self._div_count = 0
-        if x[3] > alpha:
-            x[3] = alpha
-        elif x[3] < -alpha:
-            x[3] = -alpha
+        if x3 > alpha:
+            x3 = alpha
+        elif x3 < -alpha:
+            x3 = -alpha
 
         # 3. Eq. (3) on the posterior.
         if contact:
-            torque = g.c * (x[0] / i_tot - x[1] + kc * (x[2] - x[3]))
+            torque = g.c * (x0 / i_tot - x1 + kc * (x2 - x3))
         else:
             torque = 0.0
-        if not (math.isfinite(torque) and math.isfinite(x[4])):
+        if not (_isfinite(torque) and _isfinite(x4)):
+            x[:] = (x0, x1, x2, x3, x4, x5)
             self._need_init = True
             self.resets += 1
-            self._publish_invalid(out, int(Mode.INVALID))
+            self._publish_invalid(out, _INVALID)
             return
         self._last_torque = torque
-        self.mode = int(Mode.CONTACT if contact else Mode.BACKLASH)
+        mode = _CONTACT if contact else _BACKLASH
+        self.mode = mode
         out.shaft_torque_nm = torque
-        out.road_slope_rad = x[4]
-        out.mode = self.mode
+        out.road_slope_rad = x4
+        out.mode = mode
         out.valid = True
-        out.engine_speed_rad_s = x[0]
-        out.wheel_speed_rad_s = x[1]
-        out.backlash_pos_rad = x[3]
+        out.engine_speed_rad_s = x0
+        out.wheel_speed_rad_s = x1
+        out.backlash_pos_rad = x3
         out.gear = gear
         out.resets = self.resets
 
-        # 4. Prediction.
-        res = self._resistance(ww)
-        tb = x[3]
-        self._predict(co, u, res)
+        # 4. Prediction; the resistance is a known input evaluated at the measured wheel speed.
+        roll = self._roll if ww > 0.0 else (-self._roll if ww < 0.0 else 0.0)
+        res = -roll - self._drag * ww * abs(ww)
+        a = co.Ad
+        b = co.Bd
+        x[0] = (a[0] * x0 + a[1] * x1 + a[2] * x2 + a[3] * x3 + a[4] * x4 + a[5] * x5
+                + b[0] * u + b[1] * res)
+        x[1] = (a[6] * x0 + a[7] * x1 + a[8] * x2 + a[9] * x3 + a[10] * x4 + a[11] * x5
+                + b[2] * u + b[3] * res)
+        x[2] = (a[12] * x0 + a[13] * x1 + a[14] * x2 + a[15] * x3 + a[16] * x4 + a[17] * x5
+                + b[4] * u + b[5] * res)
+        x[4] = (a[24] * x0 + a[25] * x1 + a[26] * x2 + a[27] * x3 + a[28] * x4 + a[29] * x5
+                + b[8] * u + b[9] * res)
+        x[5] = (a[30] * x0 + a[31] * x1 + a[32] * x2 + a[33] * x3 + a[34] * x4 + a[35] * x5
+                + b[10] * u + b[11] * res)
         self._u_prev = u
         self._res_prev = res
         if not self.hybrid:
             x[3] = 0.0
         elif contact:
-            x[3] = tb  # held at ±α exactly; rounding in A_d must not move it off the stop
-        elif x[3] > alpha:
-            x[3] = alpha
-        elif x[3] < -alpha:
-            x[3] = -alpha
+            x[3] = x3  # held at ±α exactly; rounding in A_d must not move it off the stop
+        else:
+            tb = (a[18] * x0 + a[19] * x1 + a[20] * x2 + a[21] * x3 + a[22] * x4 + a[23] * x5
+                  + b[6] * u + b[7] * res)
+            x[3] = alpha if tb > alpha else (-alpha if tb < -alpha else tb)
 
     # -- pieces ------------------------------------------------------------------------------
-
-    def _predict(self, co: _ModeCoeffs, u0: float, u1: float) -> None:
-        x = self.x
-        x0, x1, x2, x3, x4, x5 = x
-        a = co.Ad
-        b = co.Bd
-        x[0] = (a[0] * x0 + a[1] * x1 + a[2] * x2 + a[3] * x3 + a[4] * x4 + a[5] * x5
-                + b[0] * u0 + b[1] * u1)
-        x[1] = (a[6] * x0 + a[7] * x1 + a[8] * x2 + a[9] * x3 + a[10] * x4 + a[11] * x5
-                + b[2] * u0 + b[3] * u1)
-        x[2] = (a[12] * x0 + a[13] * x1 + a[14] * x2 + a[15] * x3 + a[16] * x4 + a[17] * x5
-                + b[4] * u0 + b[5] * u1)
-        x[3] = (a[18] * x0 + a[19] * x1 + a[20] * x2 + a[21] * x3 + a[22] * x4 + a[23] * x5
-                + b[6] * u0 + b[7] * u1)
-        x[4] = (a[24] * x0 + a[25] * x1 + a[26] * x2 + a[27] * x3 + a[28] * x4 + a[29] * x5
-                + b[8] * u0 + b[9] * u1)
-        x[5] = (a[30] * x0 + a[31] * x1 + a[32] * x2 + a[33] * x3 + a[34] * x4 + a[35] * x5
-                + b[10] * u0 + b[11] * u1)
 
     def _resistance(self, ww: float) -> float:
         """Known input of the wheel side: rolling resistance and air drag (N m, load < 0)."""
