@@ -1,11 +1,14 @@
-"""CAN log readers and writer: candump -L, candump's screen output, python-can formats.
+"""CAN log readers and writers: candump -L, candump's screen output, python-can's formats.
 
 Readers yield ``LogFrame`` tuples lazily. The candump parsers use plain string operations (no
-regex per line): replay and the benchmarks read long logs.
+regex per line): replay and the benchmarks read long logs. Every other format (Vector ASC and
+BLF, PEAK TRC, CSV, SQLite, ASAM MF4 through the optional asammdf, and gzip-compressed logs) is
+read and written by python-can's own readers and writers, chosen by the file's extension.
 """
 
 from __future__ import annotations
 
+import gzip
 import itertools
 import logging
 from collections.abc import Iterable, Iterator
@@ -17,8 +20,10 @@ from driveline_rt.errors import LogFormatError
 
 log = logging.getLogger(__name__)
 
-#: Extensions read through python-can's ``can.LogReader``.
+#: Extensions read through python-can's ``can.LogReader``, also as ``.gz`` (``x.asc.gz``).
 PYTHON_CAN_SUFFIXES = frozenset({".asc", ".blf", ".trc", ".csv", ".mf4", ".db"})
+#: Extensions ``write_log`` writes; ``.log`` is candump -L (ours), the rest python-can's writers.
+WRITE_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4", ".db")
 _DETECT_LINES = 50
 
 
@@ -60,7 +65,7 @@ class CanLogReader:
         self.format: LogFormat | None = None
 
     def __iter__(self) -> Iterator[LogFrame]:
-        if self.path.suffix.lower() in PYTHON_CAN_SUFFIXES:
+        if log_suffix(self.path) in PYTHON_CAN_SUFFIXES:
             self.format = "python-can"
             return self._python_can()
         return self._candump()
@@ -77,7 +82,8 @@ class CanLogReader:
 
     # --- candump ----------------------------------------------------------------------------
     def _candump(self) -> Iterator[LogFrame]:
-        with open(self.path, encoding="ascii", errors="replace") as f:
+        opener = gzip.open if self.path.suffix.lower() == ".gz" else open
+        with opener(self.path, "rt", encoding="ascii", errors="replace") as f:
             head = list(itertools.islice(f, _DETECT_LINES))
             fmt = _detect(head)
             if fmt is None:
@@ -178,8 +184,20 @@ class CanLogReader:
     def _python_can(self) -> Iterator[LogFrame]:
         import can  # only this path needs python-can's readers
 
+        # ASC stores times relative to its "Begin Triggerblock" date; ask for absolute times so
+        # a simulated log still lines up with its truth, as a candump -L log does.
+        suffix = log_suffix(self.path)
+        kwargs = {"relative_timestamp": False} if suffix == ".asc" else {}
         try:
-            reader = can.LogReader(self.path)
+            if self.path.suffix.lower() == ".gz":
+                # can.LogReader drops its keyword arguments for .gz files: open it ourselves.
+                text_readers = {".asc": can.ASCReader, ".trc": can.TRCReader,
+                                ".csv": can.CSVReader}
+                if suffix not in text_readers:
+                    raise ValueError(f"python-can cannot read {suffix}.gz; decompress it first")
+                reader = text_readers[suffix](gzip.open(self.path, "rt"), **kwargs)
+            else:
+                reader = can.LogReader(self.path, **kwargs)
             with reader:
                 for msg in reader:
                     if msg.is_remote_frame:
@@ -187,8 +205,21 @@ class CanLogReader:
                         continue
                     yield LogFrame(msg.timestamp, msg.arbitration_id, msg.is_extended_id,
                                    msg.is_error_frame, bytes(msg.data))
-        except (ValueError, OSError, can.CanError) as exc:
+        except (NotImplementedError, ImportError) as exc:  # MF4 without asammdf
+            raise LogFormatError(
+                f"{self.path.name}: cannot read {self.path.suffix} logs here ({exc}); for MF4: "
+                "pip install 'driveline-rt[mf4]'") from exc
+        except Exception as exc:  # python-can's readers raise a zoo; name the file for all
             raise LogFormatError(f"{self.path.name}: {exc}") from exc
+
+
+def log_suffix(path: str | Path) -> str:
+    """The format's extension, lower case, looking through ``.gz`` (``a.log.gz`` -> ``.log``)."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix == ".gz":
+        suffix = Path(p.stem).suffix.lower()
+    return suffix
 
 
 def _detect(head: list[str]) -> LogFormat | None:
@@ -262,3 +293,64 @@ def _write(f: TextIO, frames: Iterable[LogFrame | tuple], channel: str) -> int:
         write(format_candump_line(frame, channel))
         n += 1
     return n
+
+
+def write_log(
+    path: str | Path, frames: Iterable[LogFrame | tuple], channel: str = "vcan0"
+) -> int:
+    """Write frames in the format the extension names; returns the count written.
+
+    ``.log`` is candump -L (``write_candump_log``: what canplayer replays); ``.asc``, ``.blf``,
+    ``.trc``, ``.csv``, ``.db``, ``.mf4`` (needs asammdf) and their ``.gz`` variants go through
+    python-can's ``can.Logger``. A format that cannot hold error frames (TRC) drops them, as
+    python-can's writer does, and they are not counted.
+    """
+    p = Path(path)
+    suffix = log_suffix(p)
+    if suffix == ".log":
+        if p.suffix.lower() == ".gz":
+            with gzip.open(p, "wt", encoding="ascii", newline="\n") as f:
+                return write_candump_log(f, frames, channel)
+        return write_candump_log(p, frames, channel)
+    if suffix not in WRITE_SUFFIXES:
+        raise LogFormatError(f"{p}: unknown log format {suffix or '(no extension)'!r}; "
+                             f"use one of: {', '.join(WRITE_SUFFIXES)} (and .gz of each)")
+    import can
+
+    try:
+        if suffix == ".asc":
+            target = gzip.open(p, "wt", encoding="ascii") if p.suffix.lower() == ".gz" else p
+            writer = _asc_writer_class()(target)
+        else:
+            writer = can.Logger(p)
+    except (NotImplementedError, ImportError) as exc:
+        raise LogFormatError(f"{p}: cannot write {suffix} logs here ({exc}); for MF4: "
+                             "pip install 'driveline-rt[mf4]'") from exc
+    except (ValueError, OSError) as exc:
+        raise LogFormatError(f"{p}: {exc}") from exc
+    drops_errors = suffix == ".trc"
+    n = 0
+    with writer:
+        for t_s, can_id, extended, error, data in (f[:5] for f in frames):
+            if error and drops_errors:
+                continue
+            writer.on_message_received(can.Message(
+                timestamp=t_s, arbitration_id=can_id, is_extended_id=extended,
+                is_error_frame=error, data=bytes(data), channel=channel))
+            n += 1
+    return n
+
+
+def _asc_writer_class() -> type:
+    """python-can's ASCWriter with the header's milliseconds zero-padded.
+
+    python-can 4.6 writes 2 ms as ``20.2`` in "Begin Triggerblock", which its own reader and
+    CANoe read as 200 ms: every absolute time of the log would be off by up to 0.9 s.
+    """
+    import can
+
+    class PaddedAscWriter(can.ASCWriter):
+        def _format_header_datetime(self, dt):  # type: ignore[override]
+            return dt.strftime(self.FORMAT_DATE.format(f"{dt.microsecond // 1000:03d}"))
+
+    return PaddedAscWriter

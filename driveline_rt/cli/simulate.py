@@ -10,9 +10,11 @@ import numpy as np
 
 from ..can.dbc import load_database
 from ..can.ecu import EcuFrameEncoder
-from ..can.logs import LogFrame, write_candump_log
+from ..can.logs import LogFrame, write_log
+from ..params import default_config_dir
 from ..plant.scenario import load_scenario
 from ..plant.sensors import measure
+from ..progress import Progress, activity
 
 #: Simulated logs are stamped from this epoch (2023-11-14), so they look like candump -L logs
 #: and line up with the truth (whose t_s counts from it) after replay's whole-second origin.
@@ -27,7 +29,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="simulate a scenario: input frames as a log, truth as CSV",
                        description=__doc__)
     p.add_argument("--scenario", type=Path, required=True, help="scenario file (TOML)")
-    p.add_argument("--log", type=Path, help="write the input frames (candump -L .log)")
+    p.add_argument("--log", type=Path,
+                   help="write the input frames; the extension picks the format: .log "
+                        "(candump -L), .asc, .blf, .trc, .csv, .db, .mf4 (mf4 extra), .gz")
     p.add_argument("--truth", type=Path, help="write the truth (CSV)")
     p.add_argument("--dbc", type=Path, default=None, help="DBC (default: the packaged one)")
     p.add_argument("--channel", default="vcan0", help="channel name written into the log")
@@ -40,7 +44,8 @@ def simulate_scenario(scenario_path: Path, dbc_path: Path | None = None):
     trace = sc.simulate()
     events = measure(trace, sc.params, sc.scenario.sensors, seed=sc.scenario.seed,
                      duration_s=sc.scenario.duration_s)
-    db = load_database(dbc_path) if dbc_path else load_database()
+    # The DBC beside the default config: the repo's dbc/, or the wheel's data/dbc when installed.
+    db = load_database(dbc_path or default_config_dir().parent / "dbc" / "driveline_rt.dbc")
     frames = EcuFrameEncoder(db).encode_all(events)
     return sc, trace, frames
 
@@ -64,12 +69,15 @@ def write_truth(trace, path: Path, t_wall_origin: float | None = None) -> None:
 
 
 def _do_simulate(args: argparse.Namespace) -> int:
-    _, trace, frames = simulate_scenario(args.scenario, args.dbc)
+    with activity(f"simulate {args.scenario.name}: truth model"):
+        _, trace, frames = simulate_scenario(args.scenario, args.dbc)
     if args.log:
-        n = write_candump_log(
-            args.log,
-            (LogFrame(LOG_EPOCH_S + t, cid, True, False, d) for t, cid, d in frames),
-            channel=args.channel)
+        with Progress(f"simulate: writing {args.log.name}", len(frames), unit="frames") as bar:
+            n = write_log(
+                args.log,
+                (bar.update(i) or LogFrame(LOG_EPOCH_S + t, cid, True, False, d)
+                 for i, (t, cid, d) in enumerate(frames, 1)),
+                channel=args.channel)
         print(f"{n} frames written to {args.log}")
     if args.truth:
         write_truth(trace, args.truth)
