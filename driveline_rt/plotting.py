@@ -122,3 +122,127 @@ def plot_evaluation(est: dict, truth: dict, path: str | Path, title: str = "") -
         axes[0].set_title(title)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+#: Colour of each observer mode in the mode timeline (signals.Mode order).
+_MODE_COLOURS = ("tab:green", "tab:orange", "0.6", "tab:red")
+_MODE_LABELS = ("contact", "backlash", "decoupled", "invalid")
+
+
+def plot_replay(rows: Sequence[Sequence], path: str | Path, title: str = "",
+                measured: dict | None = None) -> Path:
+    """What a replay of a recording without truth estimated, for an engineer at the bench.
+
+    Panels over time: shaft torque and road slope estimates (drawn only while valid; invalid
+    stretches shaded), engine and wheel speed as measured on the bus against the observer's
+    estimates, the gear, and a timeline of the observer mode and of the validity flag.
+
+    Parameters
+    ----------
+    rows : sequence of tuples
+        Replay rows in ``driveline_rt.replay.EST_HEADER`` order.
+    path : str or Path
+        Output file; the format follows the suffix (``.png``).
+    title : str
+        Figure title (e.g. the log's name).
+    measured : dict, optional
+        ``t_s``, ``engine_speed_rad_s``, ``wheel_speed_rad_s`` and ``gear`` arrays as sampled
+        from the bus on each tick (NaN where no value was held); without it the speed panels
+        show the estimates only.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    import numpy as np
+
+    if not rows:
+        raise ValueError("no replay rows to plot: the log had no frames or no tick")
+    plt = pyplot()
+    cols = list(zip(*rows, strict=True))
+    t = np.asarray(cols[0], dtype=float)
+    torque = np.asarray(cols[1], dtype=float)
+    slope = np.asarray(cols[2], dtype=float)
+    mode = np.asarray(cols[3], dtype=int)
+    valid = np.asarray(cols[4], dtype=bool)
+    gear = np.asarray(cols[5], dtype=float)
+    w_e_est = np.asarray(cols[6], dtype=float)
+    w_w_est = np.asarray(cols[7], dtype=float)
+    rpm = 30.0 / np.pi
+
+    fig, axes = plt.subplots(
+        6, 1, figsize=(11, 12), sharex=True, constrained_layout=True,
+        gridspec_kw={"height_ratios": [2.2, 1.5, 1.6, 1.6, 1.0, 0.8]})
+    ax_tq, ax_sl, ax_we, ax_ww, ax_g, ax_m = axes
+
+    def shade_invalid(ax):
+        ax.fill_between(t, 0, 1, where=~valid, transform=ax.get_xaxis_transform(),
+                        color="tab:red", alpha=0.08, lw=0, step="post")
+
+    ax_tq.plot(t, np.where(valid, torque, np.nan) * 1e-3, color="tab:red", lw=0.9,
+               label="estimate (valid)")
+    ax_tq.axhline(0.0, color="0.3", lw=0.6)
+    ax_tq.set_ylabel("shaft torque,\nwheel side [kN m]")
+    ax_sl.plot(t, np.where(valid, np.tan(slope) * 100.0, np.nan), color="tab:purple", lw=0.9)
+    ax_sl.axhline(0.0, color="0.3", lw=0.6)
+    ax_sl.set_ylabel("road slope\n[% grade]")
+
+    speed_panels = ((ax_we, w_e_est, "engine_speed_rad_s", "engine speed\n[rpm]", rpm),
+                    (ax_ww, w_w_est, "wheel_speed_rad_s", "wheel speed\n[rad/s]", 1.0))
+    for ax, est, key, label, scale in speed_panels:
+        if measured is not None and key in measured:
+            ax.plot(measured["t_s"], np.asarray(measured[key], dtype=float) * scale,
+                    color="0.15", lw=1.4, label="measured (bus)")
+        ax.plot(t, np.where(valid, est, np.nan) * scale, color="tab:blue", lw=0.8,
+                label="estimate")
+        ax.set_ylabel(label)
+        ax.legend(loc="best", fontsize=8)
+    if not valid.any():
+        for ax in (ax_tq, ax_sl):
+            ax.set_ylim(-1.0, 1.0)
+            ax.text(0.5, 0.5, "no valid estimate in this log", transform=ax.transAxes,
+                    ha="center", va="center", color="tab:red")
+
+    g_meas = None
+    if measured is not None and "gear" in measured:
+        g_meas = np.asarray(measured["gear"], dtype=float)
+        ax_g.step(measured["t_s"], g_meas, where="post", color="0.15", lw=1.0,
+                  label="gear (ETC2)")
+    ax_g.step(t, gear, where="post", color="tab:blue", lw=0.8, ls="--", label="observer gear")
+    top = np.nanmax(np.concatenate([gear, g_meas if g_meas is not None else gear]))
+    ax_g.set_ylim(-0.5, max(top, 1.0) + 0.8)
+    ax_g.set_ylabel("gear")
+    ax_g.yaxis.get_major_locator().set_params(integer=True)
+    ax_g.legend(loc="best", fontsize=8)
+
+    # Mode and validity as coloured bands: run-length encode so a long log stays cheap to draw.
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.01
+    for y, values, colours in ((1.0, mode, _MODE_COLOURS), (0.0, valid.astype(int),
+                                                            ("tab:red", "tab:green"))):
+        change = np.flatnonzero(np.diff(values)) + 1
+        starts = np.concatenate([[0], change])
+        ends = np.concatenate([change, [len(values)]])
+        for value in np.unique(values):
+            spans = [(t[s], t[e - 1] - t[s] + dt) for s, e in zip(starts, ends, strict=True)
+                     if values[s] == value]
+            ax_m.broken_barh(spans, (y - 0.4, 0.8), color=colours[int(value) % len(colours)],
+                             lw=0)
+    ax_m.set_yticks([0.0, 1.0], ["valid", "mode"])
+    ax_m.set_ylim(-0.6, 1.6)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in _MODE_COLOURS]
+    ax_m.legend(handles, _MODE_LABELS, loc="upper center", bbox_to_anchor=(0.5, -0.55),
+                ncol=4, fontsize=8, frameon=False)
+    ax_m.set_xlabel("time [s]")
+
+    for ax in axes[:-1]:
+        ax.grid(alpha=0.3)
+        shade_invalid(ax)
+    frac = 100.0 * valid.mean()
+    head = f"{title}: " if title else ""
+    ax_tq.set_title(f"{head}replay, {t[-1] - t[0]:.0f} s, valid {frac:.1f} % of ticks "
+                    "(shaded: outputs invalid)")
+    ax_tq.legend(loc="upper right", fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..can.logs import CanLogReader
 from ..pipeline import load_runtime
+from ..progress import Progress
 from ..replay import replay_frames, write_estimates
 from ..service_config import load_service_config
 
@@ -14,7 +15,9 @@ from ..service_config import load_service_config
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="replay a CAN log offline through the observer or onto a bus",
                        description=__doc__)
-    p.add_argument("log", type=Path, help="CAN log (candump -L, candump screen format, ...)")
+    p.add_argument("log", type=Path,
+                   help="CAN log: candump -L or screen .log, .asc, .blf, .trc, .csv, .db, "
+                        ".mf4 (mf4 extra), also .gz")
     p.add_argument("--offline", action="store_true",
                    help="run the observer on the log as fast as possible (no bus)")
     p.add_argument("--out", type=Path, help="estimates CSV (offline)")
@@ -25,7 +28,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicle", type=Path, default=None, help="override the config's vehicle")
     p.add_argument("--skip-bad-lines", action="store_true",
                    help="skip and count malformed log lines instead of stopping at the first")
-    p.add_argument("--plot", type=Path, default=None, help="draw the estimates to FILE.png")
+    p.add_argument("--plot", type=Path, default=None,
+                   help="draw estimates, measured speeds, gear, mode and validity to FILE.png")
     p.add_argument("--interface", default=None, help="python-can interface (bus replay)")
     p.add_argument("--channel", default=None, help="CAN channel to play onto (bus replay)")
     p.set_defaults(func=_do_replay)
@@ -40,7 +44,11 @@ def _do_replay(args: argparse.Namespace) -> int:
     rt = load_runtime(cfg, gain_table=args.gain_table, vehicle=args.vehicle)
     pipeline = rt.pipeline(args.observer)
     reader = CanLogReader(args.log, skip_bad_lines=args.skip_bad_lines)
-    res = replay_frames(reader, pipeline, cfg.config.loop.period_s)
+    measured = _MeasuredSpeeds(pipeline.inputs) if args.plot else None
+    with Progress(f"replay {args.log.name}", unit="s of log") as bar:
+        res = replay_frames(reader, pipeline, cfg.config.loop.period_s,
+                            on_tick=measured.on_tick if measured else None,
+                            progress=bar.update if bar.enabled else None)
     if args.out:
         write_estimates(res.rows, args.out)
     c = pipeline.decoder.counters
@@ -54,5 +62,22 @@ def _do_replay(args: argparse.Namespace) -> int:
     if args.plot:
         from ..plotting import plot_replay
 
-        plot_replay(res.rows, args.plot, title=args.log.name)
+        plot_replay(res.rows, args.plot, title=args.log.name, measured=measured.columns())
+        print(f"plot written to {args.plot}")
     return 0
+
+
+class _MeasuredSpeeds:
+    """What the bus said on each tick (the sampler's held values), for the plot only."""
+
+    def __init__(self, inputs) -> None:
+        self.inputs = inputs
+        self.rows: list[tuple[float, float, float, int]] = []
+
+    def on_tick(self, t_s: float, _outputs) -> None:
+        i = self.inputs
+        self.rows.append((t_s, i.engine_speed_rad_s, i.wheel_speed_rad_s, i.gear))
+
+    def columns(self) -> dict:
+        names = ("t_s", "engine_speed_rad_s", "wheel_speed_rad_s", "gear")
+        return {n: list(c) for n, c in zip(names, zip(*self.rows, strict=True), strict=True)}
