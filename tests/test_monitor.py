@@ -147,3 +147,23 @@ def test_monitor_listens_on_a_virtual_bus_and_never_sends(db):
     text = out.getvalue()
     assert "torque +4," in text and "mode contact  valid yes" in text  # pipe: a line a second
     assert "shaft torque   +4,5" in text and "DRV_EST1         60" in text  # final view
+
+
+def test_plain_text_fallback_on_a_terminal_without_rich(db, monkeypatch):
+    import driveline_rt.cli.monitor as monitor
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    monkeypatch.setattr(monitor, "_have_rich", lambda: False)
+    bus = can.Bus(interface="virtual", channel=f"plain-{time.monotonic_ns()}")
+    out = Tty()
+    try:
+        assert run_monitor(bus, MonitorState(db), duration_s=0.3, refresh_s=0.1, out=out) == 0
+    finally:
+        bus.shutdown()
+    screens = out.getvalue().split("\x1b[H\x1b[2J")
+    assert len(screens) >= 3  # redrawn in place
+    assert "driveline-rt monitor" in screens[-1] and "DRV_EST1          0" in screens[-1]
+    assert "╭" not in out.getvalue()  # no rich panel
