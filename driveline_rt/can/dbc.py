@@ -10,9 +10,10 @@ from cantools.database.can import Database, Message, Signal
 
 from driveline_rt.can.j1939 import PGN_FRAME_ID_MASK, available_max_raw, pgn_of
 from driveline_rt.errors import ConfigError
+from driveline_rt.params import default_config_dir
 
-#: The project's DBC, next to the package in a source checkout.
-DEFAULT_DBC_PATH = Path(__file__).resolve().parents[2] / "dbc" / "driveline_rt.dbc"
+#: The project's DBC: ``dbc/`` beside ``config/`` in a checkout, and in the installed wheel.
+DEFAULT_DBC_PATH = default_config_dir().parent / "dbc" / "driveline_rt.dbc"
 
 
 def load_database(path: str | Path = DEFAULT_DBC_PATH) -> Database:

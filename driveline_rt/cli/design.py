@@ -44,6 +44,16 @@ def summary(table) -> dict:
     }
 
 
+def _default_out(vehicle: Path | None, name: str) -> Path:
+    """Beside the vehicle file; for the built-in truck, config/ of a checkout, or the current
+    directory when running from an installed wheel (never into site-packages)."""
+    if vehicle is not None:
+        return Path(vehicle).parent / f"gains_{name}.json"
+    cfg = default_config_dir()
+    packaged = Path(__file__).resolve().parents[1] / "data" / "config"
+    return (Path.cwd() if cfg == packaged else cfg) / f"gains_{name}.json"
+
+
 def _do_design(args: argparse.Namespace) -> int:
     vehicle_path = args.vehicle or default_vehicle_path()
     params = load_vehicle(vehicle_path)
@@ -51,8 +61,7 @@ def _do_design(args: argparse.Namespace) -> int:
                               engine_speed_period_s=args.engine_speed_period,
                               wheel_speed_period_s=args.wheel_speed_period)
     table = design_table(params, settings)
-    out = args.out or (Path(vehicle_path).parent if args.vehicle else default_config_dir()) / (
-        f"gains_{params.name}.json")
+    out = args.out or _default_out(args.vehicle, params.name)
     write_table(table, out)
     s = summary(table)
     if args.json:
