@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .can.logs import LogFrame
+from .can.logs import CanLogReader, LogFrame
 from .pipeline import EstimationPipeline
 from .signals import ObserverOutputs
 
@@ -35,8 +35,17 @@ def replay_frames(frames: Iterable[LogFrame], pipeline: EstimationPipeline, peri
                   *, keep_rows: bool = True,
                   on_tick: Callable[[float, ObserverOutputs], None] | None = None,
                   progress: Callable[[float], None] | None = None) -> ReplayResult:
-    """Feed ``frames`` (time-ordered) and tick the pipeline on the log's time base."""
+    """Feed ``frames`` (time-ordered) and tick the pipeline on the log's time base.
+
+    Given a ``CanLogReader``, the frames nobody reads are skipped by the reader
+    (``iter_kept``) and only added to the frame counts at the end: a tick due before such a
+    frame runs at the next frame read instead, on the same inputs, so the estimates are the
+    same, and the reader always yields the last frame, so the ticks end at the same time.
+    """
     res = ReplayResult()
+    reader = frames if isinstance(frames, CanLogReader) else None
+    if reader is not None:
+        frames = reader.iter_kept(pipeline.decoder.reads)
     feed = pipeline.feed
     tick = pipeline.tick
     inputs = pipeline.inputs
@@ -71,6 +80,9 @@ def replay_frames(frames: Iterable[LogFrame], pipeline: EstimationPipeline, peri
             next_tick = t_origin + (n + 1) * period_s
         feed(t, f[1], f[4], f[3], f[2])
         count += 1
+    if reader is not None:
+        count += reader.skipped_frames
+        pipeline.decoder.counters.frames_in += reader.skipped_frames
     res.frames = count
     res.ticks = ticks
     res.t_origin = t_origin

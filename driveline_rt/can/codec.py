@@ -149,6 +149,12 @@ class InputDecoder:
         """Kernel receive filters for the mapped inputs (python-can ``set_filters``)."""
         return self.mapping.can_filters()
 
+    def reads(self, can_id: int) -> bool:
+        """Does ``feed`` do more with a 29-bit data frame of ``can_id`` than count it in
+        ``frames_in``? (Offline replay skips the others without building them.)"""
+        key = can_id & ID_WITHOUT_PRIORITY_MASK
+        return key in self._plans or key in self._tp_keys or pgn_of(can_id) in self._mapped_pgns
+
     # --- hot path ---------------------------------------------------------------------------
     def feed(
         self,

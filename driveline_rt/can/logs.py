@@ -11,7 +11,7 @@ from __future__ import annotations
 import gzip
 import itertools
 import logging
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Literal, NamedTuple, TextIO
 
@@ -61,6 +61,7 @@ class CanLogReader:
         self.timestamps = timestamps
         self.bad_lines = 0
         self.remote_frames = 0
+        self.skipped_frames = 0  # iter_kept: frames counted but not yielded
         self.first_error: str | None = None
         self.format: LogFormat | None = None
 
@@ -81,7 +82,7 @@ class CanLogReader:
             log.warning("skipping bad log lines; first: %s", message)
 
     # --- candump ----------------------------------------------------------------------------
-    def _candump(self) -> Iterator[LogFrame]:
+    def _candump(self, keep: Callable[[int], bool] | None = None) -> Iterator[LogFrame]:
         opener = gzip.open if self.path.suffix.lower() == ".gz" else open
         with opener(self.path, "rt", encoding="ascii", errors="replace") as f:
             head = list(itertools.islice(f, _DETECT_LINES))
@@ -95,16 +96,42 @@ class CanLogReader:
             self.format = fmt
             lines = itertools.chain(head, f)
             if fmt == "candump-l":
-                yield from self._parse_l(lines)
+                yield from self._parse_l(lines, keep)
             else:
                 delta = self.timestamps == "delta" or (
                     self.timestamps == "auto" and _decreasing_timestamps(head)
                 )
                 yield from self._parse_screen(lines, delta)
 
-    def _parse_l(self, lines: Iterable[str]) -> Iterator[LogFrame]:
+    def iter_kept(self, keep: Callable[[int], bool]) -> Iterator[LogFrame]:
+        """As ``iter(self)``, but a ``candump -L`` frame of a 29-bit identifier for which
+        ``keep(can_id)`` is false is only counted in ``skipped_frames``, not yielded: replay's
+        cheap rejection of the frames nobody reads (most of a full bus).
+
+        The first and the last frame are always yielded (they set replay's time base and
+        end). Once an identifier is known to be skipped, its lines are recognised by the
+        identifier text alone and not checked further. Other formats yield every frame.
+        """
+        self.skipped_frames = 0
+        if self.path.suffix.lower() in PYTHON_CAN_SUFFIXES:
+            return iter(self)
+        return self._candump(keep)
+
+    def _parse_l(self, lines: Iterable[str], keep: Callable[[int], bool] | None = None,
+                 start: int = 1) -> Iterator[LogFrame]:
         fromhex = bytes.fromhex
-        for lineno, line in enumerate(lines, 1):
+        skip: dict[str, bool] = {}  # identifier text -> skipped (keep() is false)
+        pending: tuple[int, str] | None = None  # the last frame so far, if it was skipped
+        first = True
+        for lineno, line in enumerate(lines, start):
+            if keep is not None:
+                h = line.find("#")
+                # 'ID#' with an 8-digit ID after a space; 'R' after '#' is a remote frame
+                if (h > 9 and line[h - 9] == " " and skip.get(line[h - 8:h])
+                        and line[h + 1:h + 2] not in ("R", "r")):
+                    self.skipped_frames += 1
+                    pending = (lineno, line)
+                    continue
             parts = line.split()
             if not parts:
                 continue
@@ -133,9 +160,23 @@ class CanLogReader:
                 self._bad(lineno, str(exc) or "malformed", line)
                 continue
             if extended and can_id & CAN_ERR_FLAG:
-                yield LogFrame(t_s, can_id & 0x1FFFFFFF, True, True, data)
+                frame = LogFrame(t_s, can_id & 0x1FFFFFFF, True, True, data)
             else:
-                yield LogFrame(t_s, can_id, extended, False, data)
+                if keep is not None and extended:
+                    skipped = skip.get(id_s)
+                    if skipped is None:
+                        skipped = skip[id_s] = not keep(can_id)
+                    if skipped and not first:
+                        self.skipped_frames += 1
+                        pending = (lineno, line)
+                        continue
+                frame = LogFrame(t_s, can_id, extended, False, data)
+            first = False
+            pending = None
+            yield frame
+        if pending is not None:  # the log ends with skipped frames: yield the last one
+            self.skipped_frames -= 1
+            yield from self._parse_l((pending[1],), start=pending[0])
 
     def _parse_screen(self, lines: Iterable[str], delta: bool) -> Iterator[LogFrame]:
         fromhex = bytes.fromhex
