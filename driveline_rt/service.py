@@ -40,6 +40,8 @@ log = logging.getLogger(__name__)
 CAN_ERR_CRTL = 0x00000004
 CAN_ERR_BUSOFF = 0x00000040
 CAN_ERR_RESTARTED = 0x00000100
+#: The last stretch before each deadline is slept, not spent waiting for frames.
+FINAL_SLEEP_S = 0.0002
 
 
 @dataclass
@@ -95,6 +97,7 @@ class Service:
         self._watchdog_every = max(1, round(wd / ticks)) if wd else 0
         self._overruns_at_ping = 0
         self.stall_hook: Callable[[], None] | None = None  # tests: simulate a hung tick
+        self._final_sleep_s = min(FINAL_SLEEP_S, 0.25 * self.period_s)
         try:
             self._fd: int | None = bus.fileno()
         except (NotImplementedError, AttributeError, OSError):
@@ -177,20 +180,27 @@ class Service:
 
     def _wait_for_deadline(self, keeper: RateKeeper) -> None:
         fd = self._fd
+        # Frames are taken as they arrive until shortly before the deadline, then the loop
+        # only sleeps: handling a frame that lands just before it (or, on the virtual bus,
+        # dropping one in python-can's software filter) would otherwise make the tick late;
+        # the tick's drain takes what came in meanwhile. Halved the p99 lateness at 1 kHz.
+        guard = self._final_sleep_s
         while not self._stop.is_set():
             rem = keeper.remaining_s()
-            if rem <= 0.0:
+            if rem <= guard:
+                if rem > 0.0:
+                    time.sleep(rem)
                 return
             if fd is not None:
                 try:
-                    ready, _, _ = select.select((fd,), (), (), rem)
+                    ready, _, _ = select.select((fd,), (), (), rem - guard)
                 except (OSError, ValueError):
                     time.sleep(rem)
                     return
                 if ready:
                     self._drain()
             else:
-                msg = self._recv(rem)
+                msg = self._recv(rem - guard)
                 if msg is not None:
                     self._handle(msg, self._clock() * 1e-9)
                     self._drain()
@@ -289,15 +299,18 @@ class Service:
 
 
 def open_bus(interface: str, channel: str, *, filters: list[dict] | None = None,
-             receive_own_messages: bool = False, bitrate: int | None = None) -> can.BusABC:
+             receive_own_messages: bool = False, bitrate: int | None = None,
+             receive_error_frames: bool = True) -> can.BusABC:
     """A python-can bus with kernel filters (SocketCAN applies ``can_filters`` in the kernel);
-    error frames are asked for on SocketCAN so bus-off and controller problems are seen."""
+    error frames are asked for on SocketCAN (unless ``receive_error_frames`` is off) so bus-off
+    and controller problems are seen."""
     kwargs: dict = {"interface": interface, "channel": channel,
                     "receive_own_messages": receive_own_messages}
     if filters is not None:
         kwargs["can_filters"] = filters
     if interface == "socketcan":
-        pass  # bitrate belongs to the interface (systemd-networkd), not to the socket
+        # bitrate belongs to the interface (systemd-networkd), not to the socket
+        kwargs["ignore_rx_error_frames"] = not receive_error_frames
     elif bitrate and interface not in ("virtual",):
         kwargs["bitrate"] = bitrate
     try:
@@ -307,22 +320,7 @@ def open_bus(interface: str, channel: str, *, filters: list[dict] | None = None,
 
         raise ConfigError(f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}"
                           ) from exc
-    if interface == "socketcan":
-        _enable_error_frames(bus)
     return bus
-
-
-def _enable_error_frames(bus: can.BusABC) -> None:
-    import socket
-
-    sock = getattr(bus, "socket", None)
-    if sock is None:
-        return
-    try:
-        # CAN_RAW_ERR_FILTER: every error class (CAN_ERR_MASK)
-        sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_ERR_FILTER, 0x1FFFFFFF)
-    except (OSError, AttributeError) as exc:
-        log.warning("could not enable CAN error frames: %s", exc)
 
 
 def apply_realtime(cfg) -> None:

@@ -41,7 +41,8 @@ def _do_run(args: argparse.Namespace) -> int:
     channel = args.channel or c.can.channel
     filters = pipeline.can_filters() if c.can.kernel_filters else None
     bus = open_bus(interface, channel, filters=filters,
-                   receive_own_messages=c.can.receive_own_messages, bitrate=c.can.bitrate)
+                   receive_own_messages=c.can.receive_own_messages, bitrate=c.can.bitrate,
+                   receive_error_frames=c.can.receive_error_frames)
     try:
         service = Service(runtime, bus, pipeline=pipeline)
         service.install_signal_handlers()
