@@ -1,0 +1,412 @@
+"""The fault matrix's bus rows on real SocketCAN (vcan0): the service runs as `driveline-rt run`,
+faults come from canplayer logs, python-can sockets, `ip link` and `tc`. Counters are read from
+the service's own last log line and from DRV_STATUS. Nothing here asserts timing (system calls
+are slow inside the user-mode kernel); waits are generous."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from contextlib import contextmanager
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from driveline_rt.can.dbc import load_database
+from driveline_rt.can.j1939 import make_can_id, pgn_of
+from driveline_rt.can.logs import LogFrame, write_candump_log
+from driveline_rt.cli.simulate import simulate_scenario
+from driveline_rt.params import default_config_dir
+from driveline_rt.playback import play
+from driveline_rt.service import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED
+from driveline_rt.signals import InputFlag
+
+pytestmark = pytest.mark.vcan
+
+CONFIG_DIR = default_config_dir()
+CHANNEL = os.environ.get("DRIVELINE_VCAN", "vcan0")
+EEC1, ETC1, ETC2, HRW = 0xF004, 0xF002, 0xF005, 0xFE6E
+EST1_PGN, STATUS_PGN = 0xFF40, 0xFF42
+T0 = 1_700_000_000.0
+
+
+@pytest.fixture(scope="module", autouse=True)
+def vcan_is_there():
+    try:
+        bus = can.Bus(interface="socketcan", channel=CHANNEL)
+    except Exception as exc:  # a missing vcan0 is a failure of the set-up, not a skip
+        pytest.fail(f"{CHANNEL} cannot be opened ({exc}); run these through scripts/run-vcan-tests")
+    bus.shutdown()
+
+
+@pytest.fixture(scope="module")
+def gear8():
+    _, trace, frames = simulate_scenario(CONFIG_DIR / "scenarios" / "tipin_gear8.toml")
+    return trace, frames
+
+
+@pytest.fixture(scope="module")
+def db():
+    return load_database()
+
+
+def _config(tmp_path: Path, *edits: tuple[str, str]) -> Path:
+    base = CONFIG_DIR / "service.toml"
+    text = base.read_text().replace("counters_interval_s = 10.0", "counters_interval_s = 1.0")
+    text = text.replace('dbc = "../dbc/', f'dbc = "{CONFIG_DIR.parent}/dbc/')
+    for key in ("vehicle", "gain_table"):
+        text = text.replace(f'{key} = "', f'{key} = "{CONFIG_DIR}/', 1)
+    for old, new in edits:
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "service.toml"
+    path.write_text(text)
+    return path
+
+
+class _Service:
+    """`driveline-rt run` on vcan0 under a fake notify socket; its stderr goes to a file."""
+
+    def __init__(self, tmp_path: Path, config: Path) -> None:
+        self.log = tmp_path / "service.err"
+        name = f"driveline-rt-faults-{uuid.uuid4().hex}"
+        self._notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._notify.bind("\0" + name)
+        self._notify.settimeout(1.0)
+        env = dict(os.environ, NOTIFY_SOCKET="@" + name)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "driveline_rt", "run", "--config", str(config), "--channel",
+             CHANNEL], env=env, stderr=self.log.open("w"), stdout=subprocess.DEVNULL)
+        end = time.monotonic() + 120
+        while time.monotonic() < end:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"service exited early: {self.log.read_text()}")
+            try:
+                if self._notify.recv(512).startswith(b"READY=1"):
+                    return
+            except TimeoutError:
+                continue
+        raise AssertionError("service never sent READY=1")
+
+    def stop(self) -> tuple[int, str]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        rc = self.proc.wait(timeout=30)
+        self._notify.close()
+        return rc, self.log.read_text()
+
+
+def counters(log_text: str) -> dict[str, int]:
+    """The last `counters:` line of the service log as numbers."""
+    line = [x for x in log_text.splitlines() if "counters:" in x][-1]
+    return {k: int(v, 0) for k, v in re.findall(r"(\w+)=(0x[0-9A-Fa-f]+|\d+)", line)}
+
+
+class _Monitor:
+    """Records DRV_EST1 and DRV_STATUS with python-can (survives the link going down)."""
+
+    def __init__(self, db) -> None:
+        self.est1 = db.get_message_by_name("DRV_EST1")
+        self.status = db.get_message_by_name("DRV_STATUS")
+        self.rows: list[tuple[float, str, dict]] = []
+        self.errors = 0
+        self._bus = can.Bus(interface="socketcan", channel=CHANNEL, can_filters=[
+            {"can_id": p << 8, "can_mask": 0x03FFFF00, "extended": True}
+            for p in (EST1_PGN, STATUS_PGN)])
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._run, daemon=True)
+        self._th.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                m = self._bus.recv(0.1)
+            except can.CanError:
+                self.errors += 1
+                time.sleep(0.05)
+                continue
+            if m is None or m.is_error_frame:
+                continue
+            pgn = pgn_of(m.arbitration_id)
+            if pgn == EST1_PGN:
+                self.rows.append((time.monotonic(), "EST1",
+                                  self.est1.decode(m.data, decode_choices=False)))
+            elif pgn == STATUS_PGN:
+                self.rows.append((time.monotonic(), "STATUS",
+                                  self.status.decode(m.data, decode_choices=False)))
+
+    def est1_rows(self, since: float = 0.0, until: float = float("inf")) -> list[dict]:
+        return [d for t, k, d in self.rows if k == "EST1" and since <= t < until]
+
+    def last_status(self) -> dict:
+        return [d for _, k, d in self.rows if k == "STATUS"][-1]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._th.join(5)
+        self._bus.shutdown()
+
+
+@contextmanager
+def _session(tmp_path: Path, db, *edits: tuple[str, str]):
+    service = _Service(tmp_path, _config(tmp_path, *edits))
+    mon = _Monitor(db)
+    result: dict = {}
+    try:
+        yield service, mon, result
+    finally:
+        time.sleep(0.5)
+        rc, text = service.stop()
+        mon.close()
+        result.update(rc=rc, log=text)
+
+
+def _canplayer(tmp_path: Path, frames, name: str = "faults.log") -> None:
+    """Play (t, id, data[, is_error]) frames with canplayer at their original spacing."""
+    path = tmp_path / name
+    rows = [LogFrame(T0 + f[0], f[1], not (len(f) > 3 and f[3]), len(f) > 3 and f[3], f[2])
+            for f in sorted(frames, key=lambda f: f[0])]
+    write_candump_log(path, rows, channel=CHANNEL)
+    proc = subprocess.run(["canplayer", "-I", str(path)], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+
+
+def _valid(rows: list[dict]) -> np.ndarray:
+    return np.array([r["EstValid"] == 1 for r in rows], dtype=bool)
+
+
+def _valid_at_the_end(rows: list[dict], n: int) -> float:
+    """Valid fraction of the last ``n`` estimates before the log ran out (after it, every
+    input goes stale and the outputs rightly invalid)."""
+    valid = _valid(rows)
+    last = np.flatnonzero(valid)[-1]
+    return float(valid[max(0, last - n + 1): last + 1].mean())
+
+
+@pytest.fixture(scope="module")
+def pinned() -> set[tuple[int, int]]:
+    from driveline_rt.pipeline import load_runtime
+    from driveline_rt.service_config import load_service_config
+
+    rt = load_runtime(load_service_config(CONFIG_DIR / "service.toml"))
+    return set(rt.mapping.filter_pgns())
+
+
+def _passes_filters(frames, pinned: set[tuple[int, int]]) -> int:
+    """How many of ``frames`` the service's kernel filters let through (error frames have
+    their own filter: all of them)."""
+    return sum(1 for f in frames if (len(f) > 3 and f[3])
+               or (pgn_of(f[1]), f[1] & 0xFF) in pinned)
+
+
+def _check_clean_exit(result: dict) -> None:
+    assert result["rc"] == 0, result["log"]
+    assert "Traceback" not in result["log"]
+
+
+# --- rows ---------------------------------------------------------------------------------------
+
+def test_vcan_silent_engine_ecu_makes_outputs_invalid_naming_it_then_valid_again(
+        tmp_path, db, gear8, pinned):
+    _, frames = gear8
+    cut, back, end = 3.0, 4.0, 6.5
+    played = [f for f in frames if f[0] < end and not (cut <= f[0] < back and pgn_of(f[1]) == EEC1)]
+    with _session(tmp_path, db) as (_, mon, result):
+        _canplayer(tmp_path, played)
+    _check_clean_exit(result)
+    rows = mon.est1_rows()
+    valid = _valid(rows)
+    flags = np.array([r["InvalidInputs"] for r in rows])
+    assert len(rows) > 300
+    engine = InputFlag.ENGINE_SPEED | InputFlag.ENGINE_TORQUE
+    # (before the first frames and after the log every input is stale: look in between)
+    first_valid, last_valid = np.flatnonzero(valid)[[0, -1]]
+    named = np.flatnonzero(~valid & ((flags & engine) == engine))
+    named = named[(named > first_valid) & (named < last_valid)]
+    assert named.size > 20, "invalid while the engine ECU is silent, naming its inputs"
+    assert all(rows[i]["EstShaftTorque"] > 1e5 for i in named), "torque sent as not available"
+    assert valid[named[-1]:].sum() > 100, "valid again once the engine ECU is back"
+    assert valid[: named[0]].any()
+    # STATUS StaleInputs named the engine while it was silent
+    statuses = [d for _, k, d in mon.rows if k == "STATUS"]
+    assert any(s["StaleInputs"] & engine == engine for s in statuses)
+    assert counters(result["log"])["frames_in"] == _passes_filters(played, pinned)
+
+
+def test_vcan_bad_dlc_error_frames_and_spoofed_sources_are_counted_or_filtered(
+        tmp_path, db, gear8, pinned):
+    _, frames = gear8
+    end = 6.0
+    good = [f for f in frames if f[0] < end]
+    eec1_id = next(f[1] for f in good if pgn_of(f[1]) == EEC1)
+    bad_dlc = [(2.0 + k * 0.05 + 0.002, eec1_id, b"\x01\x02\x03") for k in range(40)]
+    errors = [(2.0 + k * 0.1 + 0.004, CAN_ERR_CRTL, bytes([0, 0x04, 0, 0, 0, 0, 0, 0]), True)
+              for k in range(10)]
+    spoof = [(f[0] + 0.0005, make_can_id(6, pgn_of(f[1]), 0x01), bytes([0xFF, 0xFF, 0xFA, 0xFF,
+                                                                        0xFA, 0, 0, 0]))
+             for f in good if pgn_of(f[1]) in (EEC1, HRW, ETC1, ETC2) and f[0] >= 1.0]
+    with _session(tmp_path, db) as (_, mon, result):
+        _canplayer(tmp_path, good + bad_dlc + errors + spoof)
+    _check_clean_exit(result)
+    c = counters(result["log"])
+    assert c["bad_dlc"] == len(bad_dlc)
+    assert c["error_frames"] == len(errors) and c["bus_errors"] == len(errors)
+    # the kernel filters pin the sources: not one spoofed frame reached the process
+    assert c["wrong_source"] == 0
+    assert c["frames_in"] == _passes_filters(good, pinned) + len(bad_dlc) + len(errors)
+    assert c["rejected"] == len(bad_dlc) + len(errors)
+    assert "CAN controller problem" in result["log"]
+    assert _valid_at_the_end(mon.est1_rows(), 200) > 0.9, "estimates unaffected by the junk"
+    status = mon.last_status()
+    assert status["FramesRejected"] == len(bad_dlc) + len(errors)
+    assert status["BusErrors"] == len(errors) % 16
+
+
+def test_vcan_spoofed_sources_are_counted_when_kernel_filters_are_off(tmp_path, db, gear8):
+    _, frames = gear8
+    good = [f for f in frames if f[0] < 4.0]
+    spoof = [(f[0] + 0.0005, make_can_id(6, pgn_of(f[1]), 0x17), f[2])
+             for f in good if pgn_of(f[1]) in (EEC1, HRW) and f[0] >= 1.0]
+    with _session(tmp_path, db, ("kernel_filters = true", "kernel_filters = false")) as (
+            _, mon, result):
+        _canplayer(tmp_path, good + spoof)
+    _check_clean_exit(result)
+    c = counters(result["log"])
+    assert c["wrong_source"] == len(spoof) and c["rejected"] == len(spoof)
+    assert _valid_at_the_end(mon.est1_rows(), 100) > 0.9
+
+
+def test_vcan_bus_off_and_controller_errors_are_logged_counted_and_recovered(tmp_path, db,
+                                                                            gear8):
+    _, frames = gear8
+    good = [f for f in frames if f[0] < 7.0]
+    errs = [(2.5, CAN_ERR_CRTL, bytes([0, 0x10, 0, 0, 0, 0, 0, 0]), True),  # error passive
+            (3.0, CAN_ERR_BUSOFF, bytes(8), True),
+            (3.5, CAN_ERR_RESTARTED, bytes(8), True)]
+    with _session(tmp_path, db) as (_, mon, result):
+        _canplayer(tmp_path, good + errs)
+    _check_clean_exit(result)
+    c = counters(result["log"])
+    assert c["bus_errors"] == 2 and c["error_frames"] == 3
+    log = result["log"]
+    assert "ERROR" in log and "bus-off" in log
+    assert "restarted after bus-off" in log and "CAN controller problem" in log
+    assert "could not enable CAN error frames" not in log
+    assert mon.last_status()["BusErrors"] == 2
+    assert _valid_at_the_end(mon.est1_rows(), 150) > 0.9, "valid again after the restart"
+
+
+def test_vcan_tenfold_flood_filtered_by_the_kernel_newest_sample_used(tmp_path, db, gear8,
+                                                                      pinned):
+    _, frames = gear8
+    end = 5.0
+    good = [f for f in frames if f[0] < end]
+    window = [f for f in good if 2.0 <= f[0] < 4.0]
+    relevant = [(f[0] + 5e-5 * k, f[1], f[2]) for f in window if pgn_of(f[1]) in (EEC1, HRW)
+                for k in range(1, 10)]
+    irrelevant = [(2.0 + 2.0 * k / (10 * len(window)), make_can_id(6, 0xFE80 + k % 64, 0x21),
+                   bytes(8)) for k in range(10 * len(window))]
+    with _session(tmp_path, db) as (_, mon, result):
+        _canplayer(tmp_path, good + relevant + irrelevant)
+    _check_clean_exit(result)
+    c = counters(result["log"])
+    # the kernel dropped every irrelevant frame; every relevant one was decoded
+    assert c["frames_in"] == _passes_filters(good, pinned) + len(relevant)
+    assert c["rejected"] == 0
+    assert c["skipped"] >= c["overruns"] >= 0
+    rows = mon.est1_rows()
+    assert _valid_at_the_end(rows, 100) > 0.9
+    assert c["frames_out"] >= len(rows)
+
+
+def _ip(*args: str) -> None:
+    proc = subprocess.run(["ip", "link", "set", CHANNEL, *args], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_vcan_interface_down_then_up_no_crash_invalid_while_down_resumes(tmp_path, db, gear8):
+    _, frames = gear8
+    ecu = can.Bus(interface="socketcan", channel=CHANNEL)
+    stop = threading.Event()
+    stats = {}
+
+    def ecu_run():
+        stats["play"] = play(ecu, ((t, c, True, d) for t, c, d in frames if t < 9.0),
+                             stop=stop)
+
+    try:
+        with _session(tmp_path, db) as (service, mon, result):
+            th = threading.Thread(target=ecu_run, daemon=True)
+            th.start()
+            time.sleep(3.0)
+            t_down = time.monotonic()
+            _ip("down")
+            try:
+                time.sleep(1.5)
+                assert service.proc.poll() is None, "the service survived the link going down"
+            finally:
+                _ip("up")
+            t_up = time.monotonic()
+            th.join(60)
+    finally:
+        stop.set()
+        _ip("up")
+        ecu.shutdown()
+    _check_clean_exit(result)
+    log = result["log"]
+    c = counters(log)
+    assert c["recv_errors"] >= 1 and c["dropped"] >= 1
+    assert "CAN receive failed" in log and "CAN send failed" in log
+    before = _valid(mon.est1_rows(until=t_down))
+    after = mon.est1_rows(since=t_up + 1.5)
+    assert before.any() and len(after) > 50 and _valid_at_the_end(after, 100) > 0.9, \
+        "valid again without a restart"
+    # while down nothing can be sent (DRV_EST1 included), so the service's own counters lines
+    # tell: engine and wheel speed fresh, then stale while down, then fresh again
+    speeds = int(InputFlag.ENGINE_SPEED | InputFlag.WHEEL_SPEED)
+    stale = [int(m, 16) & speeds for m in re.findall(r"stale=(0x[0-9A-Fa-f]+)", log)]
+    fresh_runs = "".join("s" if x == speeds else ("f" if x == 0 else "?") for x in stale)
+    assert re.search(r"f+s+f+", fresh_runs), fresh_runs
+    assert stats["play"].dropped > 0, "the ECU could not send while the link was down"
+
+
+@contextmanager
+def _tx_queue_that_drops():
+    """A pfifo of length 0 on vcan0: every transmit fails with ENOBUFS from the kernel, as a
+    full controller queue does on real hardware (vcan itself never queues)."""
+    proc = subprocess.run(["tc", "qdisc", "add", "dev", CHANNEL, "root", "pfifo", "limit", "0"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    try:
+        yield
+    finally:
+        subprocess.run(["tc", "qdisc", "del", "dev", CHANNEL, "root"], capture_output=True)
+
+
+def test_vcan_enobufs_drops_and_counts_sends_and_the_loop_keeps_ticking(tmp_path, db):
+    with _session(tmp_path, db) as (_, mon, result):
+        time.sleep(1.0)
+        with _tx_queue_that_drops():
+            n_before = len(mon.est1_rows())
+            time.sleep(1.5)
+            t_back = time.monotonic()
+        time.sleep(1.5)
+    _check_clean_exit(result)
+    log = result["log"]
+    c = counters(log)
+    assert "ENOBUFS" in log
+    assert c["dropped"] > 50, "each refused frame dropped and counted"
+    # the loop neither blocked nor stopped: it ticked on and sent again once the queue drained
+    assert c["ticks"] > 200
+    assert n_before > 0 and mon.est1_rows(since=t_back + 0.5)
+    assert mon.last_status()["FramesOutDropped"] == c["dropped"] % 16
