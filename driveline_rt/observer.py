@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .design.table import GainTable, GearTable
 from .signals import Mode, ObserverInputs, ObserverOutputs
 
@@ -52,9 +54,10 @@ class _ModeCoeffs:
 
 
 class _GearCoeffs:
-    __slots__ = ("alpha", "backlash", "c", "contact", "gear", "i_total", "k", "kc", "ratio")
+    __slots__ = ("alpha", "backlash", "c", "contact", "gear", "i_total", "k", "kc", "ratio",
+                 "settle_ticks")
 
-    def __init__(self, g: GearTable) -> None:
+    def __init__(self, g: GearTable, period_s: float, settle_periods: float) -> None:
         p = g.two_mass
         self.gear = g.gear
         self.ratio = g.ratio
@@ -65,6 +68,14 @@ class _GearCoeffs:
         self.alpha = p.alpha
         self.contact = _ModeCoeffs(g.contact)
         self.backlash = _ModeCoeffs(g.backlash)
+        self.settle_ticks = round(settle_periods / (first_mode_hz(g.contact.Ad, period_s)
+                                                    * period_s))
+
+
+def first_mode_hz(ad, period_s: float) -> float:
+    """Frequency of the oscillating eigenvalue pair of a discrete model (Hz)."""
+    angles = np.abs(np.angle(np.linalg.eigvals(np.asarray(ad, dtype=float))))
+    return float(angles.max()) / (2.0 * math.pi * period_s)
 
 
 class HybridObserver:
@@ -89,16 +100,24 @@ class HybridObserver:
     divergence_engine_rad_s, divergence_wheel_rad_s, divergence_ticks:
         An innovation beyond these bounds on that many consecutive corrected ticks resets the
         estimate from the measured speeds (counted in ``outputs.resets``).
+    settle_periods:
+        After each (re-)initialisation the filter runs this many periods of the gear's first
+        driveline mode (0.8 Hz in gear 1 to 6.5 Hz in gear 12 for the default truck) before its
+        torque is claimed valid. It starts from the quasi-static torque ``u·i``, but a gear
+        re-engages with that mode ringing: the true torque is then up to ±70 % of peak away
+        from ``u·i``, and the filter needs about one period of the mode to lock on (measured on
+        the 1→6 upshift: 72 % of peak worst error with no settling, 7 % after one period).
+        Meanwhile the mode is published, the torque is not (``valid`` false).
     """
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
                  min_wheel_speed_rad_s: float = 0.5,
                  divergence_engine_rad_s: float = 40.0, divergence_wheel_rad_s: float = 4.0,
-                 divergence_ticks: int = 25) -> None:
+                 divergence_ticks: int = 25, settle_periods: float = 1.0) -> None:
         self.table = table
         self.hybrid = hybrid
-        self._gears = tuple(_GearCoeffs(g) for g in table.gears)
+        self._gears = tuple(_GearCoeffs(g, table.period_s, settle_periods) for g in table.gears)
         self._n_gears = len(self._gears)
         self._roll = table.resistance_roll_nm
         self._drag = table.resistance_drag_nm_s2
@@ -111,6 +130,7 @@ class HybridObserver:
         self._div_e = divergence_engine_rad_s
         self._div_w = divergence_wheel_rad_s
         self._div_ticks = divergence_ticks
+        self._settle = 0  # ticks still to run before the torque is claimed again
         self.x = [0.0] * 6  # prior estimate x̂_k|k−1: [w_m, w_w, dtheta, theta_b, delta, v_delta]
         self.mode = int(Mode.INVALID)
         self.gear = 0
@@ -229,10 +249,15 @@ class HybridObserver:
         self._last_torque = torque
         mode = _CONTACT if contact else _BACKLASH
         self.mode = mode
-        out.shaft_torque_nm = torque
+        if self._settle:
+            self._settle -= 1
+            out.shaft_torque_nm = math.nan
+            out.valid = False
+        else:
+            out.shaft_torque_nm = torque
+            out.valid = True
         out.road_slope_rad = x4
         out.mode = mode
-        out.valid = True
         out.engine_speed_rad_s = x0
         out.wheel_speed_rad_s = x1
         out.backlash_pos_rad = x3
@@ -304,6 +329,7 @@ class HybridObserver:
         self._slope_known = True
         self._need_init = False
         self._div_count = 0
+        self._settle = g.settle_ticks
 
     def _change_gear(self, g: _GearCoeffs, we: float) -> None:
         """A gear change without a decoupled phase (a power shift): the engine speed jumps with
@@ -366,7 +392,8 @@ class StaticEstimator:
         self.resets = 0
 
     def step(self, inp: ObserverInputs, out: ObserverOutputs) -> None:
-        ok = inp.valid and inp.coupled and 1 <= inp.gear <= len(self._ratios)
+        ok = (inp.valid and inp.coupled and 1 <= inp.gear <= len(self._ratios)
+              and math.isfinite(inp.engine_torque_nm))
         out.valid = ok
         out.mode = int(Mode.CONTACT if ok else (Mode.DECOUPLED if inp.valid else Mode.INVALID))
         out.shaft_torque_nm = inp.engine_torque_nm * self._ratios[inp.gear - 1] if ok else math.nan
@@ -377,12 +404,13 @@ class StaticEstimator:
         out.gear = inp.gear
 
 
-def make_estimator(kind: str, table: GainTable) -> HybridObserver | StaticEstimator:
+def make_estimator(kind: str, table: GainTable, *, settle_periods: float = 1.0,
+                   ) -> HybridObserver | StaticEstimator:
     """``hybrid`` (the paper), ``linear`` (contact model only) or ``static``."""
     if kind == "hybrid":
-        return HybridObserver(table)
+        return HybridObserver(table, settle_periods=settle_periods)
     if kind == "linear":
-        return HybridObserver(table, hybrid=False)
+        return HybridObserver(table, hybrid=False, settle_periods=settle_periods)
     if kind == "static":
         return StaticEstimator(table)
     raise ValueError(f"unknown observer {kind!r}: expected hybrid, linear or static")

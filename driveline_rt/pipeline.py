@@ -28,12 +28,13 @@ class EstimationPipeline:
     """Frames in, one ``ObserverOutputs`` per tick out (the same object, updated in place)."""
 
     def __init__(self, db: Database, compiled: CompiledMapping, table: GainTable,
-                 observer: str = "hybrid") -> None:
+                 observer: str = "hybrid", *, settle_periods: float = 1.0) -> None:
         self.table = table
         self.sampler = Sampler.from_mapping(compiled)
         self.decoder = InputDecoder(db, compiled, wheel_radius_m=table.wheel_radius_m,
                                     sampler=self.sampler)
-        self.observer: HybridObserver | StaticEstimator = make_estimator(observer, table)
+        self.observer: HybridObserver | StaticEstimator = make_estimator(observer, table,
+                                                                         settle_periods=settle_periods)
         self.inputs = ObserverInputs()
         self.outputs = ObserverOutputs()
         self.feed = self.decoder.feed  # bound once: the per-frame call is the hottest path
@@ -60,8 +61,9 @@ class Runtime:
     mapping: CompiledMapping
 
     def pipeline(self, observer: str | None = None) -> EstimationPipeline:
-        return EstimationPipeline(self.db, self.mapping, self.table,
-                                  observer or self.config.config.loop.observer)
+        loop = self.config.config.loop
+        return EstimationPipeline(self.db, self.mapping, self.table, observer or loop.observer,
+                                  settle_periods=loop.settle_periods)
 
 
 def load_runtime(cfg: LoadedServiceConfig, *, gain_table: Path | None = None,

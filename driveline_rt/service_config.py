@@ -38,6 +38,9 @@ class FilesSection(_Strict):
 class LoopSection(_Strict):
     period_s: float = Field(default=0.01, gt=0.0, le=1.0)
     observer: Literal["hybrid", "linear", "static"] = "hybrid"
+    # after a gear engages the observer runs this many periods of the first driveline mode
+    # before it claims a torque (observer.HybridObserver)
+    settle_periods: float = Field(default=1.0, ge=0.0, le=20.0)
 
 
 class J1939Section(_Strict):

@@ -23,7 +23,7 @@ from driveline_rt.can.j1939 import make_can_id, pgn_of
 from driveline_rt.can.logs import CanLogReader
 from driveline_rt.cli.simulate import simulate_scenario
 from driveline_rt.params import default_config_dir
-from driveline_rt.pipeline import load_runtime
+from driveline_rt.pipeline import EstimationPipeline, load_runtime
 from driveline_rt.replay import replay_frames
 from driveline_rt.service import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, Service
 from driveline_rt.service_config import load_service_config
@@ -221,7 +221,6 @@ def test_out_of_dbc_range_value_is_missing_not_a_number(runtime, gear8, tmp_path
     number, and the outputs go invalid."""
     from driveline_rt.can.dbc import load_database
     from driveline_rt.can.mapping import compile_mapping
-    from driveline_rt.pipeline import EstimationPipeline
 
     text = (CONFIG_DIR.parent / "dbc" / "driveline_rt.dbc").read_text()
     narrow = tmp_path / "narrow.dbc"
@@ -237,17 +236,18 @@ def test_out_of_dbc_range_value_is_missing_not_a_number(runtime, gear8, tmp_path
         if 3.0 <= f[0] < 3.3 and _pgn(f[1]) == EEC1:
             bad.append((f[0], f[1], _set_raw(db, f[1], f[2], EngSpeed=3500 * 8)))
             n += 1
-        elif f[0] < 4.0:
+        elif f[0] < 4.5:
             bad.append(f)
     pipe = EstimationPipeline(db, mapping, runtime.table)
-    r = _run(pipe, bad, 4.0)
+    r = _run(pipe, bad, 4.5)
     c = pipe.decoder.counters
     assert c.out_of_range == n and c.frames_rejected == n  # a required input: frame rejected
     first = min(f[0] for f in bad if 3.0 <= f[0] and _pgn(f[1]) == EEC1)
     inside = (r["t"] > first + PERIOD_S) & (r["t"] < 3.3)
     assert not r["valid"][inside].any() and np.all(np.isnan(r["torque"][inside]))
     assert np.all(r["invalid"][inside] & InputFlag.ENGINE_SPEED)
-    assert r["valid"][r["t"] > 3.5].all()
+    # valid again once the observer has settled (one period of gear 8's first mode, 0.32 s)
+    assert r["valid"][r["t"] > 3.7].all()
 
 
 # --- malformed frames ---------------------------------------------------------------------------
@@ -371,14 +371,15 @@ def test_upshifts_give_invalid_windows_not_spikes_and_reinitialise_cleanly(runti
     # no torque claimed while the transmission shifts or is disengaged
     assert not valid[shifting | ~engaged].any()
     assert np.all(r["mode"][shifting] >= Mode.DECOUPLED)
-    # every gear of the manoeuvre was estimated again after its shift: re-initialised, and
-    # on the truth within a second of each re-engagement
+    # every gear held longer than the observer's settling time (one period of its first
+    # driveline mode: 1.3 s in gear 1, 1.1 s in gear 2) was estimated again after its shift:
+    # re-initialised, and on the truth within a second of each re-engagement
     gears = set(r["gear"][valid].tolist())
-    assert set(range(2, 7)) <= gears, gears
+    assert set(range(3, 7)) <= gears, gears
     peak = np.max(np.abs(trace.shaft_torque_nm))
     settled = valid & (_valid_for_s(t, valid) > 1.0)
     err = np.abs(torque[settled] - truth[settled])
-    assert settled.sum() > 300 and err.max() < 0.10 * peak
+    assert settled.sum() > 150 and err.max() < 0.10 * peak
 
 
 def _valid_for_s(t: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -391,15 +392,20 @@ def _valid_for_s(t: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return since
 
 
-@pytest.mark.xfail(strict=True, reason="observer.py: after a shift it restarts from the "
-                   "quasi-static torque u*i and claims it at once; the first 0.5 s after each "
-                   "re-engagement is up to 70 % of peak off (docs/faults.md, open)")
 def test_first_estimates_after_a_shift_are_not_false_torque(runtime, upshift):
+    """A gear re-engages with the first driveline mode ringing, up to 70 % of peak away from
+    the quasi-static torque the observer restarts from: it settles before it claims."""
     trace, frames = upshift
     r = _run(runtime.pipeline(), frames, float(trace.t_s[-1]))
     valid = r["valid"]
     err = np.abs(r["torque"][valid] - _truth_at(trace, r["t"])[valid])
-    assert err.max() < 0.15 * np.max(np.abs(trace.shaft_torque_nm))
+    assert valid.sum() > 400
+    assert err.max() < 0.10 * np.max(np.abs(trace.shaft_torque_nm))
+    # without the settling, the same manoeuvre claims torques that far off
+    unsettled = EstimationPipeline(runtime.db, runtime.mapping, runtime.table, settle_periods=0)
+    r0 = _run(unsettled, frames, float(trace.t_s[-1]))
+    err0 = np.abs(r0["torque"][r0["valid"]] - _truth_at(trace, r0["t"])[r0["valid"]])
+    assert err0.max() > 0.3 * np.max(np.abs(trace.shaft_torque_nm))
 
 
 @pytest.mark.parametrize(("gear_raw", "ratio_raw", "why"), [
@@ -893,7 +899,7 @@ def test_real_truck_log_replays_with_no_errors_and_every_na_flagged(real_log, re
     assert c.not_available == _independent_na_count(frames, real_runtime.mapping) == 0
     # ... but the vehicle speed of the 0x31 CCVS1 always is: mapped instead, every one flagged
     from driveline_rt.can.mapping import InputMapping, compile_mapping
-    from driveline_rt.pipeline import EstimationPipeline
+
 
     inputs = real_runtime.config.config.inputs.model_copy(update={"wheel_speed": InputMapping(
         message="CCVS1", signals=("WheelBasedVehicleSpeed",), unit="km/h", source_address=0x31,
@@ -929,9 +935,6 @@ def test_real_truck_gear_changes_and_the_unlocked_converter_give_invalid_windows
             assert math.isfinite(r[1]) and math.isfinite(r[2])
 
 
-@pytest.mark.xfail(strict=True, reason="observer.py: the re-initialisation after the 6.0 s "
-                   "shift overshoots to 6.1 kN m against 3.4 kN m quasi-static (u*i) in the "
-                   "first 0.15 s: the same open re-init transient as in the simulation")
 def test_real_truck_first_estimates_after_each_shift_stay_near_the_quasi_static_torque(
         real_log, real_runtime):
     frames = list(CanLogReader(real_log))

@@ -11,7 +11,12 @@ import pytest
 
 from driveline_rt.design.table import design_table
 from driveline_rt.model import two_mass as tm
-from driveline_rt.observer import HybridObserver, StaticEstimator, make_estimator
+from driveline_rt.observer import (
+    HybridObserver,
+    StaticEstimator,
+    first_mode_hz,
+    make_estimator,
+)
 from driveline_rt.params import default_vehicle_path, load_vehicle
 from driveline_rt.signals import Mode, ObserverInputs, ObserverOutputs
 
@@ -26,8 +31,11 @@ def coupled_inputs(gear: int, ww: float = 10.0, torque_nm: float = 500.0) -> Obs
                           gear=gear, gear_ratio=V.gear_ratio(gear), coupled=True, valid=True)
 
 
-def started(gear: int = 4, **kw) -> tuple[HybridObserver, ObserverInputs, ObserverOutputs]:
-    obs, inp, out = HybridObserver(TABLE), coupled_inputs(gear, **kw), ObserverOutputs()
+def started(gear: int = 4, settle_periods: float = 0.0, **kw,
+            ) -> tuple[HybridObserver, ObserverInputs, ObserverOutputs]:
+    """An observer one tick after a gear engaged (no settling time unless asked for)."""
+    obs = HybridObserver(TABLE, settle_periods=settle_periods)
+    inp, out = coupled_inputs(gear, **kw), ObserverOutputs()
     obs.step(inp, out)
     return obs, inp, out
 
@@ -145,6 +153,24 @@ def test_reinitialises_from_measurements_when_a_gear_engages_and_keeps_the_slope
     assert out.engine_speed_rad_s == pytest.approx(12.0 * V.total_ratio(5), rel=0.01)
     assert out.shaft_torque_nm == pytest.approx(800.0 * V.total_ratio(5), rel=0.05)
     assert obs.x[4] == pytest.approx(0.02, abs=0.005)
+
+
+def test_claims_no_torque_for_one_period_of_the_first_mode_after_a_gear_engages():
+    obs, inp, out = started(gear=4, ww=12.0, torque_nm=800.0, settle_periods=1.0)
+    assert not out.valid and math.isnan(out.shaft_torque_nm) and out.mode == Mode.CONTACT
+    inp.coupled = False
+    obs.step(inp, out)
+    up = coupled_inputs(5, ww=12.0, torque_nm=800.0)
+    # gear 5's first driveline mode is at 1.6 Hz for this truck: about 62 ticks of 10 ms
+    settle_ticks = round(1.0 / (first_mode_hz(TABLE.gear(5).contact.Ad, TABLE.period_s)
+                                * TABLE.period_s))
+    assert 50 <= settle_ticks <= 80
+    for _ in range(settle_ticks):
+        obs.step(up, out)
+        assert not out.valid and math.isnan(out.shaft_torque_nm)
+        assert out.gear == 5 and out.mode == Mode.CONTACT  # the mode is known, the torque not yet
+    obs.step(up, out)
+    assert out.valid and math.isfinite(out.shaft_torque_nm)
 
 
 def test_torque_is_continuous_across_a_gear_change_without_decoupling():
