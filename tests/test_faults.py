@@ -937,13 +937,40 @@ def test_real_truck_gear_changes_and_the_unlocked_converter_give_invalid_windows
 
 def test_real_truck_first_estimates_after_each_shift_stay_near_the_quasi_static_torque(
         real_log, real_runtime):
+    """No truth on the real truck. In the first second the observer claims after each shift,
+    the engine pushes (u*i of 1.7-3.3 kN m): no more than a brief -0.2 u*i, no more than twice
+    u*i, and on average between 0.4 and 1.1 of u*i (the indicated torque of EEC1 includes about
+    13 % friction of the reference torque). The estimate swings between 0 and 2 u*i at 4-5 Hz there:
+    the first mode of this truck in gears 3-4 (3.9-5.0 Hz) is at the Nyquist rate of its
+    100 ms EBC2 wheel speeds (README, real truck)."""
     frames = list(CanLogReader(real_log))
     est = {}
     for kind in ("hybrid", "static"):
         res = replay_frames(frames, real_runtime.pipeline(kind), PERIOD_S)
         est[kind] = np.array([r[1] if r[4] else np.nan for r in res.rows])
     t = np.array([r[0] for r in res.rows])
-    for end in (6.0, 10.3):
-        w = (t > end - 0.1) & (t < end + 0.4)
-        quasi_static = np.nanmax(np.abs(est["static"][w]))
-        assert np.nanmax(np.abs(est["hybrid"][w])) <= 1.25 * quasi_static + 200.0, end
+    valid = np.isfinite(est["hybrid"])
+    for end in (6.0, 10.3):  # the two shifts of the log end at about these times
+        after = np.flatnonzero(valid & (t > end - 0.2))
+        assert after.size and t[after[0]] < end + 1.5, f"no estimate again after {end} s"
+        first = after[t[after] < t[after[0]] + 1.0]
+        hybrid, quasi_static = est["hybrid"][first], est["static"][first]
+        assert hybrid.min() >= -0.2 * quasi_static.mean(), end
+        assert hybrid.max() <= 2.0 * quasi_static.max(), end
+        assert 0.4 * quasi_static.mean() <= hybrid.mean() <= 1.1 * quasi_static.mean(), end
+
+
+def test_real_truck_estimate_in_steady_traction_is_a_push_not_a_pull(real_log, real_runtime):
+    """Gear 4, converter locked, the engine pushing 1.5-1.9 kN m at the wheels for 10 s: the
+    estimate averages a push of the size u*i less friction and losses, not zero or a pull
+    (with the engine losses of the earlier vehicle file it averaged -0.3 kN m)."""
+    frames = list(CanLogReader(real_log))
+    est = {}
+    for kind in ("hybrid", "static"):
+        res = replay_frames(frames, real_runtime.pipeline(kind), PERIOD_S)
+        est[kind] = np.array([r[1] if r[4] else np.nan for r in res.rows])
+    t = np.array([r[0] for r in res.rows])
+    w = (t > 11.0) & (t < 21.0)
+    assert np.isfinite(est["hybrid"][w]).mean() > 0.95
+    hybrid, quasi_static = np.nanmean(est["hybrid"][w]), np.nanmean(est["static"][w])
+    assert 0.5 * quasi_static <= hybrid <= 1.0 * quasi_static, (hybrid, quasi_static)
