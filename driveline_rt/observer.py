@@ -98,8 +98,9 @@ class HybridObserver:
         within ``speed_ratio_tolerance · ω_w``; below ``min_wheel_speed_rad_s`` the ratio is
         not judged and the driveline is taken as not coupled. A wrong gear is ≥ 25 % off.
     divergence_engine_rad_s, divergence_wheel_rad_s, divergence_ticks:
-        An innovation beyond these bounds on that many consecutive corrected ticks resets the
-        estimate from the measured speeds (counted in ``outputs.resets``).
+        A measurement whose innovation is beyond its bound is not used (counted in
+        ``outliers``); outliers on that many consecutive ticks reset the estimate from the
+        measured speeds (counted in ``outputs.resets``).
     settle_periods:
         After each (re-)initialisation the filter runs this many periods of the gear's first
         driveline mode (0.8 Hz in gear 1 to 6.5 Hz in gear 12 for the default truck) before its
@@ -135,6 +136,7 @@ class HybridObserver:
         self.mode = int(Mode.INVALID)
         self.gear = 0
         self.resets = 0
+        self.outliers = 0  # measurements not used: innovation beyond the divergence bound
         self._need_init = True
         self._slope_known = False
         self._div_count = 0
@@ -203,11 +205,14 @@ class HybridObserver:
             contact = True
         co = g.contact if contact else g.backlash
 
-        # 2. Correction with the gain of the measurements that are new.
+        # 2. Correction with the gain of the measurements that are new. A measurement whose
+        # innovation is beyond the divergence bound is not used: one in-range glitch (a wheel
+        # speed of 250 km/h in a valid frame) would otherwise put a torque far beyond the
+        # driveline's limit into the estimate for half a second. Outliers on that many ticks in
+        # a row mean the estimate, not the sensor, is off: reset from the measured speeds.
         e_new = inp.engine_speed_new
         w_new = inp.wheel_speed_new
         if e_new or w_new:
-            K = co.gains[0 if (e_new and w_new) else (1 if e_new else 2)]
             c = co.C
             d = co.D
             u0 = self._u_prev
@@ -216,13 +221,14 @@ class HybridObserver:
                         + c[5] * x5 + d[0] * u0 + d[1] * u1)) if e_new else 0.0
             r1 = (ww - (c[6] * x0 + c[7] * x1 + c[8] * x2 + c[9] * x3 + c[10] * x4
                         + c[11] * x5 + d[2] * u0 + d[3] * u1)) if w_new else 0.0
-            x0 += K[0] * r0 + K[1] * r1
-            x1 += K[2] * r0 + K[3] * r1
-            x2 += K[4] * r0 + K[5] * r1
-            x3 += K[6] * r0 + K[7] * r1
-            x4 += K[8] * r0 + K[9] * r1
-            x5 += K[10] * r0 + K[11] * r1
-            if (e_new and abs(r0) > self._div_e) or (w_new and abs(r1) > self._div_w):
+            outlier = False
+            if e_new and abs(r0) > self._div_e:
+                e_new, r0, outlier = False, 0.0, True
+            if w_new and abs(r1) > self._div_w:
+                w_new, r1, outlier = False, 0.0, True
+                ww = x1  # nor does the resistance input use it
+            if outlier:
+                self.outliers += 1
                 self._div_count += 1
                 if self._div_count >= self._div_ticks:
                     self.resets += 1
@@ -230,6 +236,14 @@ class HybridObserver:
                     self._need_init = True
             else:
                 self._div_count = 0
+            if e_new or w_new:
+                K = co.gains[0 if (e_new and w_new) else (1 if e_new else 2)]
+                x0 += K[0] * r0 + K[1] * r1
+                x1 += K[2] * r0 + K[3] * r1
+                x2 += K[4] * r0 + K[5] * r1
+                x3 += K[6] * r0 + K[7] * r1
+                x4 += K[8] * r0 + K[9] * r1
+                x5 += K[10] * r0 + K[11] * r1
         if x3 > alpha:
             x3 = alpha
         elif x3 < -alpha:

@@ -185,6 +185,19 @@ def test_torque_is_continuous_across_a_gear_change_without_decoupling():
     assert out.shaft_torque_nm == pytest.approx(before, rel=0.02)
 
 
+def test_a_single_wheel_speed_glitch_is_left_out_not_corrected_with():
+    """Two observers on the same drive, one sees a single 250 km/h wheel speed: the same
+    estimates, tick for tick, to within 1 %."""
+    (obs, inp, out), (ref, inp_ref, out_ref) = started(gear=4), started(gear=4)
+    for n in range(150):
+        inp.wheel_speed_rad_s = 70.0 if n == 100 else inp_ref.wheel_speed_rad_s
+        obs.step(inp, out)
+        ref.step(inp_ref, out_ref)
+        assert out.valid and out.shaft_torque_nm == pytest.approx(out_ref.shaft_torque_nm,
+                                                                  rel=0.01)
+    assert obs.outliers == 1 and ref.outliers == 0 and obs.resets == 0
+
+
 def test_divergence_resets_from_measured_speeds_and_is_counted():
     obs, inp, out = started()
     for _ in range(50):
