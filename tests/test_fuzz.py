@@ -260,12 +260,11 @@ def test_a_steady_drive_in_every_gear_gives_valid_estimates(runtime):
         assert all(valid[-100:]), (gear, sum(valid))
 
 
-@pytest.mark.xfail(strict=True, reason="found by this fuzz: the observer corrects with a single "
-                   "in-range wheel-speed glitch and claims a torque far beyond the driveline's "
-                   "limit for half a second; the divergence check needs 25 ticks in a row")
 def test_one_in_range_wheel_speed_glitch_claims_no_torque_beyond_the_drivelines_limit():
     """One HRW frame from the pinned brakes ECU with both rear wheels at 251 km/h (the DBC's
-    maximum, a valid raw value) in a steady drive in gear 4 at 26 km/h."""
+    maximum, a valid raw value) in a steady drive in gear 4 at 26 km/h. Found by this fuzz: the
+    observer used to correct with it and claim a torque far beyond the limit for half a second;
+    it now leaves out a measurement whose innovation is beyond the divergence bound."""
     runtime = load_runtime(load_service_config(CONFIG_DIR / "service.toml"))
     gear = 4
     limit_nm = runtime.vehicle.engine.max_torque_nm * runtime.table.gears[gear - 1].two_mass.i_total
