@@ -404,6 +404,7 @@ class StaticEstimator:
     def __init__(self, table: GainTable, ratio_tolerance: float = 0.03) -> None:
         self._ratios = tuple(g.two_mass.i_total for g in table.gears)
         self.resets = 0
+        self.outliers = 0
 
     def step(self, inp: ObserverInputs, out: ObserverOutputs) -> None:
         ok = (inp.valid and inp.coupled and 1 <= inp.gear <= len(self._ratios)

@@ -290,11 +290,13 @@ class Service:
         log.info(
             "counters: ticks=%d frames_in=%d rejected=%d (bad_dlc=%d not_available=%d "
             "out_of_range=%d wrong_source=%d error_frames=%d) frames_out=%d dropped=%d "
-            "overruns=%d skipped=%d resets=%d stale=0x%02X bus_errors=%d recv_errors=%d",
+            "overruns=%d skipped=%d resets=%d outliers=%d stale=0x%02X bus_errors=%d "
+            "recv_errors=%d",
             self.counters.ticks, c.frames_in, c.frames_rejected, c.bad_dlc, c.not_available,
             c.out_of_range, c.wrong_source, c.error_frames, self.counters.frames_out,
             self.counters.frames_out_dropped, k.overruns if k else 0,
-            k.skipped_ticks if k else 0, p.observer.resets, p.sampler.stale_inputs,
+            k.skipped_ticks if k else 0, p.observer.resets, p.observer.outliers,
+            p.sampler.stale_inputs,
             self.counters.bus_errors, self.counters.receive_errors)
 
 
