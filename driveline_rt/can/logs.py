@@ -110,7 +110,8 @@ class CanLogReader:
 
         The first and the last frame are always yielded (they set replay's time base and
         end). Once an identifier is known to be skipped, its lines are recognised by the
-        identifier text alone and not checked further. Other formats yield every frame.
+        identifier text alone and not checked further. ``skipped_frames`` is brought up to date
+        at each frame yielded and at the end. Other formats yield every frame.
         """
         self.skipped_frames = 0
         if self.path.suffix.lower() in PYTHON_CAN_SUFFIXES:
@@ -120,17 +121,23 @@ class CanLogReader:
     def _parse_l(self, lines: Iterable[str], keep: Callable[[int], bool] | None = None,
                  start: int = 1) -> Iterator[LogFrame]:
         fromhex = bytes.fromhex
-        skip: dict[str, bool] = {}  # identifier text -> skipped (keep() is false)
-        pending: tuple[int, str] | None = None  # the last frame so far, if it was skipped
+        new_frame = tuple.__new__  # LogFrame(...) would go through a Python-level __new__
+        # ' ID#' (a space, the 8-digit identifier, '#') -> skipped (keep() is false); the text
+        # is what a skipped line is recognised by, before any parsing
+        skip: dict[str, bool] = {}
+        skip_get = skip.get
+        skipped = 0  # skipped since the last frame yielded: added to skipped_frames then
+        pending_line: str | None = None  # the last line so far, if it was skipped
+        pending_no = 0
         first = True
         for lineno, line in enumerate(lines, start):
             if keep is not None:
                 h = line.find("#")
-                # 'ID#' with an 8-digit ID after a space; 'R' after '#' is a remote frame
-                if (h > 9 and line[h - 9] == " " and skip.get(line[h - 8:h])
+                # one slice and one lookup per line; 'R' after '#' is a remote frame
+                if (h > 9 and skip_get(line[h - 9:h + 1])
                         and line[h + 1:h + 2] not in ("R", "r")):
-                    self.skipped_frames += 1
-                    pending = (lineno, line)
+                    skipped += 1
+                    pending_line, pending_no = line, lineno
                     continue
             parts = line.split()
             if not parts:
@@ -160,23 +167,28 @@ class CanLogReader:
                 self._bad(lineno, str(exc) or "malformed", line)
                 continue
             if extended and can_id & CAN_ERR_FLAG:
-                frame = LogFrame(t_s, can_id & 0x1FFFFFFF, True, True, data)
+                frame = new_frame(LogFrame, (t_s, can_id & 0x1FFFFFFF, True, True, data))
             else:
                 if keep is not None and extended:
-                    skipped = skip.get(id_s)
-                    if skipped is None:
-                        skipped = skip[id_s] = not keep(can_id)
-                    if skipped and not first:
-                        self.skipped_frames += 1
-                        pending = (lineno, line)
+                    key = f" {id_s}#"
+                    is_skipped = skip_get(key)
+                    if is_skipped is None:
+                        is_skipped = skip[key] = not keep(can_id)
+                    if is_skipped and not first:
+                        skipped += 1
+                        pending_line, pending_no = line, lineno
                         continue
-                frame = LogFrame(t_s, can_id, extended, False, data)
+                frame = new_frame(LogFrame, (t_s, can_id, extended, False, data))
             first = False
-            pending = None
+            pending_line = None
+            if skipped:
+                self.skipped_frames += skipped
+                skipped = 0
             yield frame
-        if pending is not None:  # the log ends with skipped frames: yield the last one
+        self.skipped_frames += skipped
+        if pending_line is not None:  # the log ends with skipped frames: yield the last one
             self.skipped_frames -= 1
-            yield from self._parse_l((pending[1],), start=pending[0])
+            yield from self._parse_l((pending_line,), start=pending_no)
 
     def _parse_screen(self, lines: Iterable[str], delta: bool) -> Iterator[LogFrame]:
         fromhex = bytes.fromhex
