@@ -215,18 +215,21 @@ def _drain_all(bus: can.BusABC) -> None:
 def tick_vs_io_floor(ctx: Context, settings: Settings) -> tuple[float, float]:
     """(tick_us, io_floor_us) per 10 ms tick of full-bus traffic on python-can's virtual bus.
 
-    Both send the tick's frames from an ECU bus and receive them on the service's bus, whose
-    filters (python-can applies them in software on this interface, the kernel on SocketCAN)
-    drop the identifiers nobody reads. The tick then decodes, samples, steps, encodes and sends
-    DRV_EST1 (and DRV_EST2, DRV_STATUS at their rates) through ``Service.tick``; the floor only
-    receives and sends the same output messages, prebuilt.
+    Both send the tick's frames from an ECU bus and receive every one of them on the service's
+    bus. The tick then decodes (the identifiers nobody reads are dropped by the decoder's
+    lookup), samples, steps, encodes and sends DRV_EST1 (and DRV_EST2, DRV_STATUS at their
+    rates) through ``Service.tick``; the floor only receives and sends the same output
+    messages, prebuilt. The service's bus has no python-can filters here: on this interface
+    they are applied in software inside ``recv``, and ``recv(0.0)`` returns None at the first
+    frame they reject, so the tick's drain (and the floor's) would stop after a frame or two
+    and leave the rest of the tick's frames queued (measured: 33 of 3,801 frames decoded).
     """
     rt = ctx.runtime
     period = rt.config.config.loop.period_s
     ticks = tick_messages(ctx, settings.tick_traffic_s, period)
     channel = f"bench-tick-{os.getpid()}"
     pipe = rt.pipeline()
-    svc_bus = open_bus("virtual", channel, filters=pipe.can_filters())
+    svc_bus = open_bus("virtual", channel)
     ecu_bus = open_bus("virtual", channel)
     try:
         svc = Service(rt, svc_bus, pipeline=pipe, notifier=SystemdNotifier(""))
@@ -267,6 +270,10 @@ def tick_vs_io_floor(ctx: Context, settings: Settings) -> tuple[float, float]:
         for _ in range(settings.repeats):
             tick_runs.append(run_tick())
             floor_runs.append(run_floor())
+        sent = settings.repeats * sum(len(msgs) for msgs in ticks)
+        if pipe.decoder.counters.frames_in != sent:
+            raise RuntimeError(f"the timed ticks decoded {pipe.decoder.counters.frames_in} of "
+                               f"the {sent} frames sent: the figure would not be a whole tick")
         return statistics.median(tick_runs) / 1e3, statistics.median(floor_runs) / 1e3
     finally:
         svc_bus.shutdown()
@@ -316,12 +323,13 @@ def _rss_bytes() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-def long_replay(config: str | None, path: str) -> tuple[float, float]:
+def long_replay(config: str | None, path: str, passes: int = 3) -> tuple[float, float]:
     """(x real time, RSS growth MB) of one long log, in a fresh process (see ``long_log``).
 
     RSS growth is that of the pipeline run itself: ``keep_rows=False`` (the CLI keeps every row
     for the CSV, which grows legitimately, about 0.3 kB per tick), sampled every 1000 ticks.
-    The speed run keeps the rows, like the CLI.
+    The speed runs keep the rows, like the CLI; the speed is the median of ``passes`` of them
+    (one pass alone moved by a third between runs on a shared machine).
     """
     rt = load_runtime(load_service_config(config))
     log = Path(path)
@@ -335,10 +343,13 @@ def long_replay(config: str | None, path: str) -> tuple[float, float]:
     replay_log(rt, log, keep_rows=False, progress=sample)
     sample(0.0)
     growth_mb = (peak[0] - before) / 2**20
-    t0 = time.perf_counter()
-    res = replay_log(rt, log)
-    wall = time.perf_counter() - t0
-    return res.duration_s / wall, growth_mb
+    speeds = []
+    for _ in range(passes):
+        t0 = time.perf_counter()
+        res = replay_log(rt, log)
+        speeds.append(res.duration_s / (time.perf_counter() - t0))
+        del res  # the rows of one pass, before the next
+    return statistics.median(speeds), growth_mb
 
 
 def long_log(ctx: Context, settings: Settings, config: Path | None = None) -> tuple[float, float]:
@@ -368,14 +379,22 @@ def runtime_at(rt: Runtime, period_s: float) -> Runtime:
 
 class _Ecus:
     """Plays full-bus traffic onto a virtual channel in real time from a thread, in 1 ms
-    batches offset half a millisecond from the loop's deadlines (as frames arrive between
-    ticks)."""
+    batches (as frames arrive between ticks).
+
+    The batches fall on a grid that ``align`` puts a given offset after a loop's deadlines: on
+    the virtual bus the ECUs share the interpreter with the loop, so where a batch falls
+    relative to the deadline (the GIL hand-over) decides much of that loop's lateness, and
+    the service and the bare loop must be compared at the same offsets.
+    """
+
+    BATCH_NS = 1_000_000
 
     def __init__(self, ctx: Context, channel: str, duration_s: float) -> None:
         sched = traffic.full_bus(ctx.segment, ctx.segment_s, duration_s + 1.0, other=ctx.other)
         self.msgs = [can.Message(timestamp=t, arbitration_id=cid, is_extended_id=True, data=d)
                      for t, cid, d in sched.frames()]
         self.bus = open_bus("virtual", channel)
+        self._grid_ns = time.monotonic_ns()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -388,31 +407,42 @@ class _Ecus:
         self._thread.join()
         self.bus.shutdown()
 
+    def align(self, deadline_ns: int, offset_s: float) -> None:
+        """Send the following batches ``offset_s`` after ``deadline_ns + n·1 ms``."""
+        self._grid_ns = deadline_ns + round(offset_s * 1e9)
+
     def _run(self) -> None:
-        t0 = time.monotonic() + 0.0005
+        t0 = time.monotonic_ns()
         i = 0
         msgs = self.msgs
         send = self.bus.send
-        k = 0
+        batch = self.BATCH_NS
         while not self._stop.is_set() and i < len(msgs):
-            k += 1
-            wake = t0 + k * 0.001
-            rem = wake - time.monotonic()
-            if rem > 0:
-                time.sleep(rem)
-            now = time.monotonic() - t0
-            while i < len(msgs) and msgs[i].timestamp <= now:
+            now = time.monotonic_ns()
+            grid = self._grid_ns
+            wake = grid + ((now - grid) // batch + 1) * batch
+            time.sleep((wake - now) / 1e9)
+            log_t = (time.monotonic_ns() - t0) / 1e9  # the schedule runs on, whatever the grid
+            while i < len(msgs) and msgs[i].timestamp <= log_t:
                 send(msgs[i])
                 i += 1
 
 
 class _LatenessService(Service):
-    """The service with each tick's lateness recorded (as the bare loop records its own)."""
+    """The service with each tick's lateness recorded (as the bare loop records its own), and
+    the ECUs' batches put ``offset_s`` after its deadlines as soon as it runs."""
 
-    lateness_ns: list[int]
+    def __init__(self, *args: object, ecus: _Ecus, offset_s: float, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.ecus = ecus
+        self.offset_s = offset_s
+        self.lateness_ns: list[int] = []
 
     def tick(self, t_ns: int) -> None:
-        self.lateness_ns.append(self.keeper.lateness_ns)
+        keeper = self.keeper
+        if not self.lateness_ns:
+            self.ecus.align(keeper.start_ns, self.offset_s)
+        self.lateness_ns.append(keeper.lateness_ns)
         super().tick(t_ns)
 
 
@@ -420,35 +450,50 @@ def _p99_us(lateness_ns: list[int]) -> float:
     return float(np.percentile(np.asarray(lateness_ns, dtype=float), 99.0)) / 1e3
 
 
+#: Untimed run before the timed ones: the observer initialises and settles first.
+WARMUP_S = 0.5
+SETTLE_TICKS = 10  # the first ticks of each round, while the ECUs' batches move to the offset
+
+
 def lateness_p99(ctx: Context, settings: Settings, rt_1khz: Runtime) -> tuple[float, float]:
     """(loop_lateness_p99_us, sleep_lateness_p99_us) at 1 kHz, under the same bus traffic.
 
-    Lateness is ``RateKeeper.lateness_ns`` (wake-up minus absolute deadline) for both. The
-    two loops alternate in short rounds and each p99 is over all its rounds' ticks, so a
-    shared machine's slow spells fall on both alike.
+    Lateness is ``RateKeeper.lateness_ns`` (wake-up minus absolute deadline) for both. The two
+    loops alternate in short rounds, so a shared machine's slow spells fall on both alike, and
+    round ``k`` of either has the ECUs' batches ``(k + ½)/rounds`` of a period after its
+    deadlines: both see every offset, the same ones (with the offsets left to chance, one round
+    whose batches met its deadlines set the p99 of either loop). Each p99 is over all rounds.
     """
     period = rt_1khz.config.config.loop.period_s
-    rounds = 3 if settings.quick else 10
+    rounds = 6 if settings.quick else 20
     round_s = settings.loop_s / rounds
     channel = f"bench-loop-{os.getpid()}"
     svc_lateness: list[int] = []
     bare: list[int] = []
-    with _Ecus(ctx, channel, 2 * settings.loop_s + 2.0):
+    with _Ecus(ctx, channel, 2 * settings.loop_s + WARMUP_S + 2.0) as ecus:
         pipe = rt_1khz.pipeline()
         bus = open_bus("virtual", channel, filters=pipe.can_filters())
+
+        def service(offset_s: float) -> _LatenessService:
+            # a new Service each round (the pipeline carries on): run() starts a new keeper
+            return _LatenessService(rt_1khz, bus, pipeline=pipe, notifier=SystemdNotifier(""),
+                                    ecus=ecus, offset_s=offset_s)
+
         try:
-            svc = _LatenessService(rt_1khz, bus, pipeline=pipe, notifier=SystemdNotifier(""))
-            for _ in range(rounds):
-                svc.lateness_ns = []
+            service(0.0).run(duration_s=WARMUP_S)
+            for k in range(rounds):
+                offset = (k + 0.5) / rounds * period
+                svc = service(offset)
                 svc.run(duration_s=round_s)
-                svc_lateness += svc.lateness_ns[10:]  # the first ticks settle the wait
+                svc_lateness += svc.lateness_ns[SETTLE_TICKS:]
                 keeper = RateKeeper(period)
+                ecus.align(keeper.start_ns, offset)
                 ticks = []
                 for _ in range(round(round_s / period)):
                     sleep_until_deadline(keeper)
                     keeper.start_tick()
                     ticks.append(keeper.lateness_ns)
-                bare += ticks[10:]
+                bare += ticks[SETTLE_TICKS:]
         finally:
             bus.shutdown()
     return _p99_us(svc_lateness), _p99_us(bare)
@@ -462,10 +507,11 @@ def cpu_pct_100hz(ctx: Context, settings: Settings) -> float:
     receiving of the identifiers nobody reads, which python-can does here in software."""
     rt = ctx.runtime
     channel = f"bench-cpu-{os.getpid()}"
-    with _Ecus(ctx, channel, settings.loop_s):
+    with _Ecus(ctx, channel, settings.loop_s + WARMUP_S):
         pipe = rt.pipeline()
         bus = open_bus("virtual", channel, filters=pipe.can_filters())
         try:
+            Service(rt, bus, pipeline=pipe, notifier=SystemdNotifier("")).run(duration_s=WARMUP_S)
             svc = Service(rt, bus, pipeline=pipe, notifier=SystemdNotifier(""))
             c0, w0 = time.thread_time(), time.perf_counter()
             svc.run(duration_s=settings.loop_s)

@@ -45,6 +45,7 @@ gears = [[0.0, 8]]
 engine_torque_nm = [[0.0, 593.0]]
 """
 SEGMENT_SKIP_S = 2.0  # start-up transient of the simulation, left out of the segment
+BAM_LEAD_S = 0.05  # the segment starts this long before the engine's first EC1 BAM
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,7 +105,11 @@ def steady_segment(duration_s: float, workdir: Path) -> tuple[list[tuple[float, 
                                                               float]:
     """Input frames ``(t_s, can_id, data)`` of a steady cruise, times from 0, and its length.
 
-    The length is a whole number of EC1 periods (5 s), so the tiled BAM stays periodic.
+    The length is a whole number of EC1 periods (5 s), so the tiled BAM stays periodic. The
+    segment starts just before the engine's BAM (it is rotated, which keeps it periodic): EC1
+    carries the reference torque, and traffic played from its start must give the observer
+    valid inputs at once, or the first seconds of a timed run would measure invalid ticks,
+    which skip the observer step.
     """
     seg_s = max(5.0, 5.0 * round(duration_s / 5.0))
     scen = workdir / "steady_cruise.toml"
@@ -112,7 +117,13 @@ def steady_segment(duration_s: float, workdir: Path) -> tuple[list[tuple[float, 
                                            duration=SEGMENT_SKIP_S + seg_s), encoding="utf-8")
     _, _, frames = simulate_scenario(scen)
     lo, hi = SEGMENT_SKIP_S, SEGMENT_SKIP_S + seg_s
-    return [(t - lo, cid, d) for t, cid, d in frames if lo <= t < hi], seg_s
+    segment = [(t - lo, cid, d) for t, cid, d in frames if lo <= t < hi]
+    t_bam = min(t for t, cid, _ in segment
+                if pgn_of(cid) == PGN_TP_CM and cid & 0xFF == ENGINE_SA)
+    shift = max(0.0, t_bam - BAM_LEAD_S)
+    rotated = [((t - shift) % seg_s, cid, d) for t, cid, d in segment]
+    rotated.sort(key=lambda f: f[0])
+    return rotated, seg_s
 
 
 @dataclass(frozen=True, slots=True)
