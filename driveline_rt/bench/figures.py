@@ -84,6 +84,10 @@ class Settings:
         return 3 if self.quick else 7
 
     @property
+    def step_repeats(self) -> int:  # observer and filterpy passes, ~20 ms a pair
+        return 9 if self.quick else 31
+
+    @property
     def segment_s(self) -> float:  # simulated steady cruise, tiled
         return 5.0 if self.quick else 10.0
 
@@ -154,6 +158,9 @@ def observer_vs_filterpy(ctx: Context, settings: Settings) -> tuple[float, float
 
     filterpy's ``KalmanFilter(dim_x=6, dim_z=2, dim_u=2)`` gets the table's contact-mode
     matrices of the same gear and the same measurements; its cost does not depend on them.
+    The passes alternate, many of them: a slow spell of a shared machine slows filterpy's
+    small-array numpy calls more than the observer's scalar code (seen: filterpy +50 %,
+    observer +0 % in one run), so a few passes could make the ratio look better than it is.
     """
     from filterpy.kalman import KalmanFilter  # benchmark extra only
 
@@ -188,7 +195,7 @@ def observer_vs_filterpy(ctx: Context, settings: Settings) -> tuple[float, float
         return len(zs)
 
     obs_runs, kf_runs = [], []
-    for _ in range(settings.repeats):
+    for _ in range(settings.step_repeats):
         obs_runs.append(_median_ns_per(run_observer, 1))
         kf_runs.append(_median_ns_per(run_filterpy, 1))
     return statistics.median(obs_runs) / 1e3, statistics.median(kf_runs) / 1e3
