@@ -219,6 +219,14 @@ def _drain_all(bus: can.BusABC) -> None:
         pass
 
 
+def _drain_backlog(bus: can.BusABC) -> None:
+    """Empty a bus with python-can's software filters (``recv(0.0)`` would stop at the first
+    frame they reject): what queued while the other loop ran, which a running service never
+    has to catch up with."""
+    while bus.recv(0.0005) is not None:
+        pass
+
+
 def tick_vs_io_floor(ctx: Context, settings: Settings) -> tuple[float, float]:
     """(tick_us, io_floor_us) per 10 ms tick of full-bus traffic on python-can's virtual bus.
 
@@ -491,6 +499,7 @@ def lateness_p99(ctx: Context, settings: Settings, rt_1khz: Runtime) -> tuple[fl
             for k in range(rounds):
                 offset = (k + 0.5) / rounds * period
                 svc = service(offset)
+                _drain_backlog(bus)
                 svc.run(duration_s=round_s)
                 svc_lateness += svc.lateness_ns[SETTLE_TICKS:]
                 keeper = RateKeeper(period)
