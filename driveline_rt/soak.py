@@ -46,6 +46,7 @@ def rss_mib() -> float:
 class SoakPart:
     name: str
     duration_s: float = 0.0
+    wall_s: float = 0.0  # how long the part took
     frames_sent: int = 0
     frames_send_failed: int = 0  # live: the simulated ECUs' own sends that failed (ENOBUFS)
     frames_expected_in: int = 0
@@ -62,6 +63,7 @@ class SoakPart:
     alive_gaps: int = 0  # DRV_EST1 frames the listener saw whose alive counter skipped
     valid_ticks: int = 0
     observer_resets: int = 0
+    observer_outliers: int = 0  # measurements the observer left out (innovation beyond bound)
     rss_start_mib: float = 0.0
     rss_after_warmup_mib: float = 0.0
     rss_end_mib: float = 0.0
@@ -77,13 +79,14 @@ class SoakPart:
             self.failures.append(what)
 
     def summary(self) -> str:
-        lines = [f"{self.name}: {self.duration_s:.0f} s, {self.frames_sent} frames sent, "
+        lines = [f"{self.name}: {self.duration_s:.0f} s in {self.wall_s:.1f} s wall time, "
+                 f"{self.frames_sent} frames sent, "
                  f"{self.frames_in} in (expected {self.frames_expected_in}), "
                  f"{self.frames_rejected} rejected",
                  f"  ticks {self.ticks} + skipped {self.skipped_ticks} (expected "
                  f"{self.ticks_expected}), overruns {self.overruns}, valid "
                  f"{100.0 * self.valid_ticks / max(self.ticks, 1):.1f} %, observer resets "
-                 f"{self.observer_resets}"]
+                 f"{self.observer_resets}, outliers left out {self.observer_outliers}"]
         if self.name == "live":
             lines.append(f"  frames out {self.frames_out} + dropped {self.frames_out_dropped} "
                          f"(expected {self.frames_out_expected}), seen on the bus "
@@ -124,6 +127,7 @@ def _passes(filters: list[dict] | None, can_id: int) -> bool:
 def soak_offline(runtime: Runtime, frames: list[tuple[float, int, bytes]],
                  duration_s: float) -> SoakPart:
     part = SoakPart("offline", duration_s=duration_s)
+    wall0 = time.monotonic()
     pipe = runtime.pipeline()
     period = runtime.config.config.loop.period_s
     part.rss_start_mib = rss_mib()
@@ -151,6 +155,7 @@ def soak_offline(runtime: Runtime, frames: list[tuple[float, int, bytes]],
             yield (t, cid, True, False, data)
 
     res = replay_frames(counted(), pipe, period, keep_rows=False, on_tick=on_tick)
+    part.wall_s = time.monotonic() - wall0
     part.rss_end_mib = rss_mib()
     if not part.rss_after_warmup_mib:
         part.rss_after_warmup_mib = part.rss_start_mib
@@ -162,6 +167,7 @@ def soak_offline(runtime: Runtime, frames: list[tuple[float, int, bytes]],
     part.ticks = res.ticks
     part.valid_ticks = state["valid"]
     part.observer_resets = pipe.observer.resets
+    part.observer_outliers = pipe.observer.outliers
     # one tick per period between the first frame and the last (the replay's grid may put
     # one more or one fewer in that span)
     part.ticks_expected = math.floor((t_last - t_first) / period)
@@ -305,6 +311,7 @@ def soak_live(runtime: Runtime, frames: list[tuple[float, int, bytes]], duration
         runner.join(5.0)
         svc_bus.shutdown()
         ecu_bus.shutdown()
+    part.wall_s = time.monotonic() - t_start
     part.rss_end_mib = rss_mib()
     if not part.rss_after_warmup_mib:
         part.rss_after_warmup_mib = part.rss_start_mib
@@ -332,6 +339,7 @@ def soak_live(runtime: Runtime, frames: list[tuple[float, int, bytes]], duration
     part.alive_gaps = peer.alive_gaps
     part.valid_ticks = valid[0]
     part.observer_resets = pipe.observer.resets
+    part.observer_outliers = pipe.observer.outliers
     part.check(not crashed, f"the service loop raised {crashed[0]!r}" if crashed else "")
     part.check(part.frames_in == part.frames_expected_in,
                f"frames_in {part.frames_in} != frames sent through the filters "
