@@ -102,6 +102,17 @@ class Service:
             self._fd: int | None = bus.fileno()
         except (NotImplementedError, AttributeError, OSError):
             self._fd = None  # e.g. python-can's virtual bus: poll with recv(timeout)
+        # Where the filters are not applied in the kernel (python-can's virtual bus), python-can
+        # filters in recv(), and recv(0) returns None at the first frame it drops: the drain
+        # would stop there and leave the rest for later ticks. The service takes the filters
+        # over and drops those frames itself.
+        self._accepted: dict[int, bool] | None = None
+        self._filters: tuple[tuple[int, int], ...] = ()
+        if bus.filters and not _kernel_filtered(bus):
+            self._filters = tuple((f["can_id"] & f["can_mask"], f["can_mask"])
+                                  for f in bus.filters)
+            self._accepted = {}
+            bus.set_filters(None)
 
     # -- control -----------------------------------------------------------------------------
 
@@ -230,6 +241,14 @@ class Service:
             handle(msg, now)
 
     def _handle(self, msg: can.Message, t: float) -> None:
+        accepted = self._accepted
+        if accepted is not None and not msg.is_error_frame:
+            cid = msg.arbitration_id
+            ok = accepted.get(cid)
+            if ok is None:  # a bus carries a few hundred identifiers: decide each once
+                ok = accepted[cid] = any(cid & m == i for i, m in self._filters)
+            if not ok:
+                return
         if msg.is_error_frame:
             self._on_error_frame(msg)
         self.pipeline.feed(t, msg.arbitration_id, msg.data, msg.is_error_frame,
@@ -298,6 +317,15 @@ class Service:
             k.skipped_ticks if k else 0, p.observer.resets, p.observer.outliers,
             p.sampler.stale_inputs,
             self.counters.bus_errors, self.counters.receive_errors)
+
+
+def _kernel_filtered(bus: can.BusABC) -> bool:
+    """Does this bus apply ``can_filters`` in the kernel (SocketCAN) rather than in recv()?"""
+    try:
+        from can.interfaces.socketcan import SocketcanBus
+    except ImportError:  # pragma: no cover - python-can always ships it
+        return False
+    return isinstance(bus, SocketcanBus)
 
 
 def open_bus(interface: str, channel: str, *, filters: list[dict] | None = None,

@@ -238,3 +238,30 @@ def test_stale_input_makes_outputs_invalid_within_two_ticks_of_its_timeout(runti
     assert invalid_at is not None
     assert invalid_at <= last_eec1 + timeout + 2 * period + 1e-9
     assert invalid_at > last_eec1 + timeout - period
+
+
+def test_one_drain_takes_every_wanted_frame_on_a_bus_that_filters_in_software(runtime):
+    """python-can's virtual bus filters in recv(), and recv(0) gives up at the first frame it
+    drops: the service filters itself there, so frames nobody reads cannot hold up the rest."""
+    from driveline_rt.service import open_bus
+
+    pipe = runtime.pipeline()
+    channel = f"drain-{uuid.uuid4().hex}"
+    bus = open_bus("virtual", channel, filters=pipe.can_filters())
+    ecu = open_bus("virtual", channel)
+    try:
+        svc = Service(runtime, bus, pipeline=pipe)
+        assert bus.filters is None and len(svc._filters) == len(pipe.can_filters())
+        for k in range(50):
+            ecu.send(can.Message(arbitration_id=0x18FEF100 + k % 3, is_extended_id=True,
+                                 data=bytes(8)))  # CCVS1: nobody reads it
+            ecu.send(can.Message(arbitration_id=0x0CF00400, is_extended_id=True,
+                                 data=bytes(8)))  # EEC1 from the engine
+        ecu.send(can.Message(arbitration_id=0x20000004, is_error_frame=True, data=bytes(8)))
+        svc._drain()
+        c = pipe.decoder.counters
+        assert c.frames_in == 51 and c.error_frames == 1
+        assert bus.recv(0.0) is None  # nothing left behind for a later tick
+    finally:
+        bus.shutdown()
+        ecu.shutdown()
