@@ -51,16 +51,26 @@ class _ModeCoeffs:
         self.gains = tuple(
             tuple(float(v) for row in mode_table.gains[s] for v in row) for s in _SUBSETS
         )
+        # The step computes the slope rows of the prediction from the slope block alone; that
+        # is the model's structure (nothing but the slope drives δ and v_δ), and a table that
+        # says otherwise is not one this observer can run.
+        ad, bd = self.Ad, self.Bd
+        if any(ad[r * n_states + k] != 0.0 for r in (4, 5) for k in range(4)) or any(
+                bd[r * 2 + k] != 0.0 for r in (4, 5) for k in range(2)):
+            raise ValueError("gain table: the slope states are driven by other states or "
+                             "inputs; this observer needs them to be a random walk")
 
 
 class _GearCoeffs:
     __slots__ = ("alpha", "backlash", "c", "contact", "gear", "i_total", "k", "kc", "ratio",
-                 "settle_ticks")
+                 "ratio_tol", "settle_ticks")
 
-    def __init__(self, g: GearTable, period_s: float, settle_periods: float) -> None:
+    def __init__(self, g: GearTable, period_s: float, settle_periods: float,
+                 ratio_tolerance: float) -> None:
         p = g.two_mass
         self.gear = g.gear
         self.ratio = g.ratio
+        self.ratio_tol = ratio_tolerance * g.ratio
         self.i_total = p.i_total
         self.k = p.k_drivel
         self.c = p.c_drivel
@@ -111,6 +121,13 @@ class HybridObserver:
         Meanwhile the mode is published, the torque is not (``valid`` false).
     """
 
+    # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
+    __slots__ = ("_div_count", "_div_e", "_div_ticks", "_div_w", "_drag", "_gears",
+                 "_last_torque", "_min_ww", "_n_gears", "_need_init", "_res_prev", "_roll",
+                 "_settle", "_slip_a", "_slip_f", "_slip_gear", "_slope_known",
+                 "_speed_ratio_tol", "_u_prev", "gear", "hybrid", "mode", "outliers", "resets",
+                 "table", "x")
+
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
                  min_wheel_speed_rad_s: float = 0.5,
@@ -118,11 +135,11 @@ class HybridObserver:
                  divergence_ticks: int = 25, settle_periods: float = 1.0) -> None:
         self.table = table
         self.hybrid = hybrid
-        self._gears = tuple(_GearCoeffs(g, table.period_s, settle_periods) for g in table.gears)
+        self._gears = tuple(_GearCoeffs(g, table.period_s, settle_periods, ratio_tolerance)
+                            for g in table.gears)
         self._n_gears = len(self._gears)
         self._roll = table.resistance_roll_nm
         self._drag = table.resistance_drag_nm_s2
-        self._ratio_tol = ratio_tolerance
         self._speed_ratio_tol = speed_ratio_tolerance
         self._slip_a = min(1.0, table.period_s / speed_ratio_time_s)
         self._slip_f = 0.0  # low-passed slip of the gear ``_slip_gear``
@@ -175,7 +192,22 @@ class HybridObserver:
         g = self._gears[gear - 1] if 1 <= gear <= self._n_gears else None
         if g is None or not inp.coupled:
             self._slip_gear = 0
-        if g is None or not inp.coupled or not self._ratio_matches(g, inp, we, ww):
+            coupled = False
+        else:
+            # Is the driveline really in gear g: the reported ratio and the speed ratio agree
+            # (see the class docstring; inline, since it runs every tick)?
+            r = inp.gear_ratio
+            if (r == r and abs(r - g.ratio) > g.ratio_tol) or ww < self._min_ww:  # r == r: not NaN
+                coupled = False
+            else:
+                if self._slip_gear != gear:  # a gear (re)engaged: ETC1/ETC2 say coupled
+                    self._slip_gear = gear
+                    self._slip_f = 0.0
+                slip_f = self._slip_f
+                slip_f += self._slip_a * ((we / g.i_total - ww) - slip_f)
+                self._slip_f = slip_f
+                coupled = abs(slip_f) <= self._speed_ratio_tol * ww
+        if not coupled:
             self._track_slope_decoupled(inp, ww)
             self._need_init = True
             self._publish_invalid(out, _DECOUPLED)
@@ -236,14 +268,31 @@ class HybridObserver:
                     self._need_init = True
             else:
                 self._div_count = 0
-            if e_new or w_new:
-                K = co.gains[0 if (e_new and w_new) else (1 if e_new else 2)]
+            # K is 6 x 2 row-major; with one measurement new only its column is used
+            if e_new and w_new:
+                K = co.gains[0]
                 x0 += K[0] * r0 + K[1] * r1
                 x1 += K[2] * r0 + K[3] * r1
                 x2 += K[4] * r0 + K[5] * r1
                 x3 += K[6] * r0 + K[7] * r1
                 x4 += K[8] * r0 + K[9] * r1
                 x5 += K[10] * r0 + K[11] * r1
+            elif e_new:
+                K = co.gains[1]
+                x0 += K[0] * r0
+                x1 += K[2] * r0
+                x2 += K[4] * r0
+                x3 += K[6] * r0
+                x4 += K[8] * r0
+                x5 += K[10] * r0
+            elif w_new:
+                K = co.gains[2]
+                x0 += K[1] * r1
+                x1 += K[3] * r1
+                x2 += K[5] * r1
+                x3 += K[7] * r1
+                x4 += K[9] * r1
+                x5 += K[11] * r1
         if x3 > alpha:
             x3 = alpha
         elif x3 < -alpha:
@@ -289,10 +338,9 @@ class HybridObserver:
                 + b[2] * u + b[3] * res)
         x[2] = (a[12] * x0 + a[13] * x1 + a[14] * x2 + a[15] * x3 + a[16] * x4 + a[17] * x5
                 + b[4] * u + b[5] * res)
-        x[4] = (a[24] * x0 + a[25] * x1 + a[26] * x2 + a[27] * x3 + a[28] * x4 + a[29] * x5
-                + b[8] * u + b[9] * res)
-        x[5] = (a[30] * x0 + a[31] * x1 + a[32] * x2 + a[33] * x3 + a[34] * x4 + a[35] * x5
-                + b[10] * u + b[11] * res)
+        # the slope block [δ, v_δ] is a random walk of its own (checked in _ModeCoeffs)
+        x[4] = a[28] * x4 + a[29] * x5
+        x[5] = a[34] * x4 + a[35] * x5
         self._u_prev = u
         self._res_prev = res
         if not self.hybrid:
@@ -310,20 +358,6 @@ class HybridObserver:
         """Known input of the wheel side: rolling resistance and air drag (N m, load < 0)."""
         roll = self._roll if ww > 0.0 else (-self._roll if ww < 0.0 else 0.0)
         return -roll - self._drag * ww * abs(ww)
-
-    def _ratio_matches(self, g: _GearCoeffs, inp: ObserverInputs, we: float, ww: float) -> bool:
-        """Is the driveline really in gear ``g``: the reported ratio and the speed ratio agree?"""
-        r = inp.gear_ratio
-        if r == r and abs(r - g.ratio) > self._ratio_tol * g.ratio:  # r == r: not NaN
-            return False
-        if ww < self._min_ww:
-            return False
-        slip = we / g.i_total - ww
-        if self._slip_gear != g.gear:  # a gear (re)engaged: ETC1/ETC2 say coupled, start at 0
-            self._slip_gear = g.gear
-            self._slip_f = 0.0
-        self._slip_f += self._slip_a * (slip - self._slip_f)
-        return abs(self._slip_f) <= self._speed_ratio_tol * ww
 
     def _initialise(self, g: _GearCoeffs, u: float, we: float, ww: float) -> None:
         """Start (again) from the measured speeds and the quasi-static shaft torque; the slope

@@ -291,3 +291,13 @@ def test_hybrid_tracks_its_own_model_through_the_backlash_better_than_linear():
     err_h = np.max(np.abs(est[window] - truth[window]))
     err_l = np.max(np.abs(est_lin[window] - truth[window]))
     assert err_h < 0.5 * err_l
+
+
+def test_a_table_whose_slope_is_driven_by_other_states_is_refused():
+    """The step predicts [δ, v_δ] from the slope block alone (the model's structure)."""
+    import copy
+
+    table = copy.deepcopy(TABLE)
+    table.gears[2].backlash.Ad[4, 1] = 1e-3  # δ driven by the wheel speed
+    with pytest.raises(ValueError, match="random walk"):
+        HybridObserver(table)
