@@ -132,6 +132,8 @@ class Service:
     def run(self, *, max_ticks: int | None = None, duration_s: float | None = None) -> int:
         """Run until ``stop()`` (or for ``max_ticks`` / ``duration_s``); returns 0."""
         keeper = self.keeper = RateKeeper(self.period_s, self._clock)
+        self._overruns_logged = 0  # the new keeper counts from 0: so does its overrun log
+        self._last_overrun_log_ns = -(10**18)
         if duration_s is not None:
             max_ticks = round(duration_s / self.period_s)
         self.notifier.ready(f"running at {1 / self.period_s:.0f} Hz on {self.bus.channel_info}")
