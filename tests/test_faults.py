@@ -935,6 +935,16 @@ def test_real_truck_gear_changes_and_the_unlocked_converter_give_invalid_windows
             assert math.isfinite(r[1]) and math.isfinite(r[2])
 
 
+def _real_truck_torques(real_log, real_runtime) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Tick times and the hybrid and static torque claims (NaN where not valid) of the log."""
+    frames = list(CanLogReader(real_log))
+    est = {}
+    for kind in ("hybrid", "static"):
+        res = replay_frames(frames, real_runtime.pipeline(kind), PERIOD_S)
+        est[kind] = np.array([r[1] if r[4] else np.nan for r in res.rows])
+    return np.array([r[0] for r in res.rows]), est
+
+
 def test_real_truck_first_estimates_after_each_shift_stay_near_the_quasi_static_torque(
         real_log, real_runtime):
     """No truth on the real truck. In the first second the observer claims after each shift,
@@ -943,12 +953,7 @@ def test_real_truck_first_estimates_after_each_shift_stay_near_the_quasi_static_
     13 % friction of the reference torque). The estimate swings between 0 and 2 u*i at 4-5 Hz there:
     the first mode of this truck in gears 3-4 (3.9-5.0 Hz) is at the Nyquist rate of its
     100 ms EBC2 wheel speeds (README, real truck)."""
-    frames = list(CanLogReader(real_log))
-    est = {}
-    for kind in ("hybrid", "static"):
-        res = replay_frames(frames, real_runtime.pipeline(kind), PERIOD_S)
-        est[kind] = np.array([r[1] if r[4] else np.nan for r in res.rows])
-    t = np.array([r[0] for r in res.rows])
+    t, est = _real_truck_torques(real_log, real_runtime)
     valid = np.isfinite(est["hybrid"])
     for end in (6.0, 10.3):  # the two shifts of the log end at about these times
         after = np.flatnonzero(valid & (t > end - 0.2))
@@ -964,12 +969,7 @@ def test_real_truck_estimate_in_steady_traction_is_a_push_not_a_pull(real_log, r
     """Gear 4, converter locked, the engine pushing 1.5-1.9 kN m at the wheels for 10 s: the
     estimate averages a push of the size u*i less friction and losses, not zero or a pull
     (with the engine losses of the earlier vehicle file it averaged -0.3 kN m)."""
-    frames = list(CanLogReader(real_log))
-    est = {}
-    for kind in ("hybrid", "static"):
-        res = replay_frames(frames, real_runtime.pipeline(kind), PERIOD_S)
-        est[kind] = np.array([r[1] if r[4] else np.nan for r in res.rows])
-    t = np.array([r[0] for r in res.rows])
+    t, est = _real_truck_torques(real_log, real_runtime)
     w = (t > 11.0) & (t < 21.0)
     assert np.isfinite(est["hybrid"][w]).mean() > 0.95
     hybrid, quasi_static = np.nanmean(est["hybrid"][w]), np.nanmean(est["static"][w])

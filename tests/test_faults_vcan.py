@@ -39,15 +39,6 @@ EST1_PGN, STATUS_PGN = 0xFF40, 0xFF42
 T0 = 1_700_000_000.0
 
 
-@pytest.fixture(scope="module", autouse=True)
-def vcan_is_there():
-    try:
-        bus = can.Bus(interface="socketcan", channel=CHANNEL)
-    except Exception as exc:  # a missing vcan0 is a failure of the set-up, not a skip
-        pytest.fail(f"{CHANNEL} cannot be opened ({exc}); run these through scripts/run-vcan-tests")
-    bus.shutdown()
-
-
 @pytest.fixture(scope="module")
 def gear8():
     _, trace, frames = simulate_scenario(CONFIG_DIR / "scenarios" / "tipin_gear8.toml")

@@ -17,7 +17,6 @@ import time
 import uuid
 from pathlib import Path
 
-import can
 import numpy as np
 import pytest
 
@@ -36,15 +35,6 @@ CONFIG_DIR = default_config_dir()
 CHANNEL = os.environ.get("DRIVELINE_VCAN", "vcan0")
 EST1_PGN = 0xFF40
 STATUS_PGN = 0xFF42
-
-
-@pytest.fixture(scope="module", autouse=True)
-def vcan_is_there():
-    try:
-        bus = can.Bus(interface="socketcan", channel=CHANNEL)
-    except Exception as exc:  # a missing vcan0 is a failure of the set-up, not a skip
-        pytest.fail(f"{CHANNEL} cannot be opened ({exc}); run these through scripts/run-vcan-tests")
-    bus.shutdown()
 
 
 def _cli(*args: str) -> list[str]:
