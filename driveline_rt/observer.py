@@ -24,9 +24,8 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from .design.table import GainTable, GearTable
+from .model.modal import two_mass_frequency_hz
 from .signals import Mode, ObserverInputs, ObserverOutputs
 
 _isfinite = math.isfinite
@@ -34,6 +33,10 @@ _CONTACT, _BACKLASH = int(Mode.CONTACT), int(Mode.BACKLASH)
 _DECOUPLED, _INVALID = int(Mode.DECOUPLED), int(Mode.INVALID)
 
 _SUBSETS = ("both", "engine", "wheel")
+
+#: Periods of the first driveline mode the observer runs after a gear engages before it claims
+#: a torque (``HybridObserver``; ``loop.settle_periods`` of the service config).
+DEFAULT_SETTLE_PERIODS = 1.0
 
 
 class _ModeCoeffs:
@@ -78,14 +81,13 @@ class _GearCoeffs:
         self.alpha = p.alpha
         self.contact = _ModeCoeffs(g.contact)
         self.backlash = _ModeCoeffs(g.backlash)
-        self.settle_ticks = round(settle_periods / (first_mode_hz(g.contact.Ad, period_s)
-                                                    * period_s))
+        self.settle_ticks = round(settle_periods / (first_mode_hz(g) * period_s))
 
 
-def first_mode_hz(ad, period_s: float) -> float:
-    """Frequency of the oscillating eigenvalue pair of a discrete model (Hz)."""
-    angles = np.abs(np.angle(np.linalg.eigvals(np.asarray(ad, dtype=float))))
-    return float(angles.max()) / (2.0 * math.pi * period_s)
+def first_mode_hz(g: GearTable) -> float:
+    """The gear's first driveline mode: the two-mass model's, both inertias on the wheel side."""
+    p = g.two_mass
+    return two_mass_frequency_hz(p.j_engine_side * p.i_total**2, p.j_wheel_side, p.k_drivel)
 
 
 class HybridObserver:
@@ -132,7 +134,8 @@ class HybridObserver:
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
                  min_wheel_speed_rad_s: float = 0.5,
                  divergence_engine_rad_s: float = 40.0, divergence_wheel_rad_s: float = 4.0,
-                 divergence_ticks: int = 25, settle_periods: float = 1.0) -> None:
+                 divergence_ticks: int = 25,
+                 settle_periods: float = DEFAULT_SETTLE_PERIODS) -> None:
         self.table = table
         self.hybrid = hybrid
         self._gears = tuple(_GearCoeffs(g, table.period_s, settle_periods, ratio_tolerance)
@@ -453,7 +456,7 @@ class StaticEstimator:
         out.gear = inp.gear
 
 
-def make_estimator(kind: str, table: GainTable, *, settle_periods: float = 1.0,
+def make_estimator(kind: str, table: GainTable, *, settle_periods: float = DEFAULT_SETTLE_PERIODS,
                    ) -> HybridObserver | StaticEstimator:
     """``hybrid`` (the paper), ``linear`` (contact model only) or ``static``."""
     if kind == "hybrid":

@@ -17,7 +17,7 @@ from .can.codec import InputDecoder
 from .can.dbc import load_database
 from .can.mapping import CompiledMapping, compile_mapping
 from .design.table import GainTable, check_table, load_table
-from .observer import HybridObserver, StaticEstimator, make_estimator
+from .observer import DEFAULT_SETTLE_PERIODS, HybridObserver, StaticEstimator, make_estimator
 from .params import VehicleParams, load_vehicle
 from .sampler import Sampler
 from .service_config import LoadedServiceConfig
@@ -28,13 +28,14 @@ class EstimationPipeline:
     """Frames in, one ``ObserverOutputs`` per tick out (the same object, updated in place)."""
 
     def __init__(self, db: Database, compiled: CompiledMapping, table: GainTable,
-                 observer: str = "hybrid", *, settle_periods: float = 1.0) -> None:
+                 observer: str = "hybrid", *,
+                 settle_periods: float = DEFAULT_SETTLE_PERIODS) -> None:
         self.table = table
         self.sampler = Sampler.from_mapping(compiled)
         self.decoder = InputDecoder(db, compiled, wheel_radius_m=table.wheel_radius_m,
                                     sampler=self.sampler)
-        self.observer: HybridObserver | StaticEstimator = make_estimator(observer, table,
-                                                                         settle_periods=settle_periods)
+        self.observer: HybridObserver | StaticEstimator = make_estimator(
+            observer, table, settle_periods=settle_periods)
         self.inputs = ObserverInputs()
         self.outputs = ObserverOutputs()
         self.feed = self.decoder.feed  # bound once: the per-frame call is the hottest path

@@ -162,8 +162,7 @@ def test_claims_no_torque_for_one_period_of_the_first_mode_after_a_gear_engages(
     obs.step(inp, out)
     up = coupled_inputs(5, ww=12.0, torque_nm=800.0)
     # gear 5's first driveline mode is at 1.6 Hz for this truck: about 62 ticks of 10 ms
-    settle_ticks = round(1.0 / (first_mode_hz(TABLE.gear(5).contact.Ad, TABLE.period_s)
-                                * TABLE.period_s))
+    settle_ticks = round(1.0 / (first_mode_hz(TABLE.gear(5)) * TABLE.period_s))
     assert 50 <= settle_ticks <= 80
     for _ in range(settle_ticks):
         obs.step(up, out)
