@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import can
 
 from .can.codec import OutputEncoder
+from .can.j1939 import passes_filters
 from .pipeline import EstimationPipeline, Runtime
 from .runtime import realtime
 from .runtime.pacing import RateKeeper
@@ -107,10 +108,9 @@ class Service:
         # would stop there and leave the rest for later ticks. The service takes the filters
         # over and drops those frames itself.
         self._accepted: dict[int, bool] | None = None
-        self._filters: tuple[tuple[int, int], ...] = ()
+        self._filters: list[dict] = []
         if bus.filters and not _kernel_filtered(bus):
-            self._filters = tuple((f["can_id"] & f["can_mask"], f["can_mask"])
-                                  for f in bus.filters)
+            self._filters = list(bus.filters)
             self._accepted = {}
             bus.set_filters(None)
 
@@ -248,7 +248,7 @@ class Service:
             cid = msg.arbitration_id
             ok = accepted.get(cid)
             if ok is None:  # a bus carries a few hundred identifiers: decide each once
-                ok = accepted[cid] = any(cid & m == i for i, m in self._filters)
+                ok = accepted[cid] = passes_filters(self._filters, cid)
             if not ok:
                 return
         if msg.is_error_frame:

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import can
 
+from .can.j1939 import passes_filters
 from .pipeline import Runtime
 from .replay import replay_frames
 
@@ -116,12 +117,6 @@ def repeated_frames(frames: list[tuple[float, int, bytes]], duration_s: float,
                 return
             yield tt, cid, data
         k += 1
-
-
-def _passes(filters: list[dict] | None, can_id: int) -> bool:
-    if not filters:
-        return True
-    return any((can_id & f["can_mask"]) == (f["can_id"] & f["can_mask"]) for f in filters)
 
 
 def soak_offline(runtime: Runtime, frames: list[tuple[float, int, bytes]],
@@ -224,7 +219,7 @@ class _Peer(threading.Thread):
             self.sent += 1
             p = passes.get(cid)
             if p is None:
-                p = passes[cid] = _passes(self.filters, cid)
+                p = passes[cid] = passes_filters(self.filters, cid)
             self.sent_relevant += p
         while not self.stop_event.is_set():
             self._receive_until(time.monotonic() + 0.1)

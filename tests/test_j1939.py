@@ -11,6 +11,7 @@ from driveline_rt.can.j1939 import (
     bam_frames,
     destination_address_of,
     make_can_id,
+    passes_filters,
     pgn_filters,
     pgn_of,
     priority_of,
@@ -179,3 +180,13 @@ def test_pgn_filters_pin_source_and_ignore_priority():
     assert not _matches(filters, 0x1CEC2A00)  # RTS/CTS to someone: not a BAM
     assert _matches(filters, 0x18FEF131) and _matches(filters, 0x18FEF100)
     assert filters[0] == {"can_id": 0x00F00400, "can_mask": 0x03FFFFFF, "extended": True}
+
+
+def test_passes_filters_matches_id_under_mask_like_the_kernel():
+    filters = pgn_filters([(0xF004, 0x00), (0xFE6E, None)])
+    assert passes_filters(filters, 0x0CF00400)  # EEC1 from the engine, priority 3
+    assert passes_filters(filters, 0x18F00400)  # the same at priority 6
+    assert not passes_filters(filters, 0x0CF00401)  # EEC1 from another source
+    assert passes_filters(filters, 0x18FE6E0B) and passes_filters(filters, 0x18FE6E17)
+    assert not passes_filters(filters, 0x18FEF100)
+    assert passes_filters(None, 0x18FEF100) and passes_filters([], 0x123)

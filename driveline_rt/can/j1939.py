@@ -262,3 +262,11 @@ def pgn_filters(pgns_with_sa: Iterable[tuple[int, int | None]]) -> list[dict]:
             can_id, mask = (pf_ps << 8) | sa, ID_WITHOUT_PRIORITY_MASK
         filters.append({"can_id": can_id, "can_mask": mask, "extended": True})
     return filters
+
+
+def passes_filters(filters: list[dict] | None, can_id: int) -> bool:
+    """Would ``can_id`` get through these python-can ``can_filters``, as the kernel decides?
+    No filters pass everything."""
+    if not filters:
+        return True
+    return any((can_id & f["can_mask"]) == (f["can_id"] & f["can_mask"]) for f in filters)
