@@ -106,7 +106,8 @@ class Service:
         # Where the filters are not applied in the kernel (python-can's virtual bus), python-can
         # filters in recv(), and recv(0) returns None at the first frame it drops: the drain
         # would stop there and leave the rest for later ticks. The service takes the filters
-        # over and drops those frames itself.
+        # over and drops those frames itself; the bus is left without them, so a second
+        # Service on the same bus does not filter.
         self._accepted: dict[int, bool] | None = None
         self._filters: list[dict] = []
         if bus.filters and not _kernel_filtered(bus):

@@ -219,14 +219,6 @@ def _drain_all(bus: can.BusABC) -> None:
         pass
 
 
-def _drain_backlog(bus: can.BusABC) -> None:
-    """Empty a bus with python-can's software filters (``recv(0.0)`` would stop at the first
-    frame they reject): what queued while the other loop ran, which a running service never
-    has to catch up with."""
-    while bus.recv(0.0005) is not None:
-        pass
-
-
 def tick_vs_io_floor(ctx: Context, settings: Settings) -> tuple[float, float]:
     """(tick_us, io_floor_us) per 10 ms tick of full-bus traffic on python-can's virtual bus.
 
@@ -234,10 +226,9 @@ def tick_vs_io_floor(ctx: Context, settings: Settings) -> tuple[float, float]:
     bus. The tick then decodes (the identifiers nobody reads are dropped by the decoder's
     lookup), samples, steps, encodes and sends DRV_EST1 (and DRV_EST2, DRV_STATUS at their
     rates) through ``Service.tick``; the floor only receives and sends the same output
-    messages, prebuilt. The service's bus has no python-can filters here: on this interface
-    they are applied in software inside ``recv``, and ``recv(0.0)`` returns None at the first
-    frame they reject, so the tick's drain (and the floor's) would stop after a frame or two
-    and leave the rest of the tick's frames queued (measured: 33 of 3,801 frames decoded).
+    messages, prebuilt. The service's bus has no python-can filters, so that the floor
+    receives the very frames the tick does (python-can would apply them in software inside
+    ``recv``, and ``recv(0.0)`` returns None at the first frame they reject).
     """
     rt = ctx.runtime
     period = rt.config.config.loop.period_s
@@ -487,7 +478,9 @@ def lateness_p99(ctx: Context, settings: Settings, rt_1khz: Runtime) -> tuple[fl
     bare: list[int] = []
     with _Ecus(ctx, channel, 2 * settings.loop_s + WARMUP_S + 2.0) as ecus:
         pipe = rt_1khz.pipeline()
-        bus = open_bus("virtual", channel, filters=pipe.can_filters())
+        # no python-can filters: a Service would take them off the bus (service.py), leaving
+        # the bare loop's rounds and later Services' rounds unlike the first one's
+        bus = open_bus("virtual", channel)
 
         def service(offset_s: float) -> _LatenessService:
             # a new Service each round (the pipeline carries on): run() starts a new keeper
@@ -499,7 +492,7 @@ def lateness_p99(ctx: Context, settings: Settings, rt_1khz: Runtime) -> tuple[fl
             for k in range(rounds):
                 offset = (k + 0.5) / rounds * period
                 svc = service(offset)
-                _drain_backlog(bus)
+                _drain_all(bus)  # what queued while the bare loop ran: no service catches up
                 svc.run(duration_s=round_s)
                 svc_lateness += svc.lateness_ns[SETTLE_TICKS:]
                 keeper = RateKeeper(period)
@@ -520,12 +513,12 @@ def cpu_pct_100hz(ctx: Context, settings: Settings) -> float:
 
     The ECUs' thread shares the process (a virtual bus is in-process), so the service's share
     is its own thread's CPU time; on SocketCAN the kernel filters would also spare it the
-    receiving of the identifiers nobody reads, which python-can does here in software."""
+    receiving of the identifiers nobody reads, which its decoder drops here."""
     rt = ctx.runtime
     channel = f"bench-cpu-{os.getpid()}"
     with _Ecus(ctx, channel, settings.loop_s + WARMUP_S):
         pipe = rt.pipeline()
-        bus = open_bus("virtual", channel, filters=pipe.can_filters())
+        bus = open_bus("virtual", channel)  # as in lateness_p99
         try:
             Service(rt, bus, pipeline=pipe, notifier=SystemdNotifier("")).run(duration_s=WARMUP_S)
             svc = Service(rt, bus, pipeline=pipe, notifier=SystemdNotifier(""))
