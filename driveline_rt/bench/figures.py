@@ -33,6 +33,7 @@ from ..runtime.sdnotify import SystemdNotifier
 from ..service import Service, open_bus
 from ..service_config import LoadedServiceConfig, load_service_config
 from ..signals import ObserverInputs, ObserverOutputs
+from ..soak import rss_mib
 from . import traffic
 
 KEYS = ("observer_step_us", "filterpy_step_us", "tick_us", "io_floor_us", "replay_frames_per_s",
@@ -324,11 +325,6 @@ def replay_vs_logreader(ctx: Context, settings: Settings, path: Path) -> tuple[f
     return statistics.median(rep), statistics.median(lr)
 
 
-def _rss_bytes() -> int:
-    with open("/proc/self/statm", encoding="ascii") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-
-
 def long_replay(config: str | None, path: str, passes: int = 3) -> tuple[float, float]:
     """(x real time, RSS growth MB) of one long log, in a fresh process (see ``long_log``).
 
@@ -340,15 +336,15 @@ def long_replay(config: str | None, path: str, passes: int = 3) -> tuple[float, 
     rt = load_runtime(load_service_config(config))
     log = Path(path)
     gc.collect()
-    before = _rss_bytes()
+    before = rss_mib()
     peak = [before]
 
     def sample(_t: float) -> None:
-        peak[0] = max(peak[0], _rss_bytes())
+        peak[0] = max(peak[0], rss_mib())
 
     replay_log(rt, log, keep_rows=False, progress=sample)
     sample(0.0)
-    growth_mb = (peak[0] - before) / 2**20
+    growth_mb = peak[0] - before
     speeds = []
     for _ in range(passes):
         t0 = time.perf_counter()
