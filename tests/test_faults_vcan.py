@@ -300,7 +300,10 @@ def test_vcan_bus_off_and_controller_errors_are_logged_counted_and_recovered(tmp
 def test_vcan_tenfold_flood_filtered_by_the_kernel_newest_sample_used(tmp_path, db, gear8,
                                                                       pinned):
     _, frames = gear8
-    end = 5.0
+    # The flood (2-4 s) is 4,300 frames/s; inside the single-CPU user-mode kernel canplayer
+    # falls behind it by a second or more, and the service's inputs go stale while it catches
+    # up. Four calm seconds after the flood are where "valid again" is judged.
+    end = 8.0
     good = [f for f in frames if f[0] < end]
     window = [f for f in good if 2.0 <= f[0] < 4.0]
     relevant = [(f[0] + 5e-5 * k, f[1], f[2]) for f in window if pgn_of(f[1]) in (EEC1, HRW)
@@ -316,7 +319,14 @@ def test_vcan_tenfold_flood_filtered_by_the_kernel_newest_sample_used(tmp_path, 
     assert c["rejected"] == 0
     assert c["skipped"] >= c["overruns"] >= 0
     rows = mon.est1_rows()
-    assert _valid_at_the_end(rows, 100) > 0.9
+    valid = _valid(rows)
+    assert all(r["EstShaftTorque"] > 1e5 for r, v in zip(rows, valid, strict=True)
+               if not v), \
+        "an invalid estimate carried a number"
+    tail = _valid_at_the_end(rows, 100)
+    print(f"flood: {len(rows)} estimates, {valid.mean():.0%} valid, {tail:.0%} of the last 100; "
+          f"skipped {c['skipped']}, overruns {c['overruns']}")
+    assert tail > 0.9, f"valid share of the last 100 estimates {tail:.2f}; counters {c}"
     assert c["frames_out"] >= len(rows)
 
 
