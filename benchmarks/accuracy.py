@@ -68,7 +68,8 @@ def _truth_dict(trace) -> dict[str, np.ndarray]:
             "road_slope_rad": trace.road_slope_rad,
             "in_backlash": trace.in_backlash.astype(float), "gear": trace.gear.astype(float),
             "engine_speed_rad_s": trace.engine_speed_rad_s,
-            "wheel_speed_rad_s": trace.wheel_speed_rad_s}
+            "wheel_speed_rad_s": trace.wheel_speed_rad_s,
+            "driveline_engaged": trace.driveline_engaged.astype(float)}
 
 
 def _est_dict(rows: list[tuple]) -> dict[str, np.ndarray]:
@@ -123,8 +124,8 @@ def _fmt(v: float, spec: str) -> str:
 def table_rows(runs: list[Run]) -> list[str]:
     """Markdown table of one scenario's runs."""
     lines = ["| source | estimator | torque RMS [N m] | RMS % of peak | backlash-window max err "
-             "[N m] | window vs linear | slope RMS [% grade] | valid |",
-             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "[N m] | window vs linear | slope RMS [% grade] | valid | coverage |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in runs:
         f = r.figures
         lin = next((x.figures for x in runs if x.source == r.source and x.estimator == "linear"),
@@ -135,7 +136,8 @@ def table_rows(runs: list[Run]) -> list[str]:
             f"| {r.source} | {r.estimator} | {_fmt(f['torque_rms_nm'], '.0f')} "
             f"| {_fmt(f['torque_rms_pct_of_peak'], '.2f')} "
             f"| {_fmt(f['backlash_window_max_abs_err_nm'], '.0f')} | {_fmt(ratio, '.2f')} "
-            f"| {_fmt(f['slope_rms_pct_grade'], '.3f')} | {_fmt(f['valid_fraction'], '.3f')} |")
+            f"| {_fmt(f['slope_rms_pct_grade'], '.3f')} | {_fmt(f['valid_fraction'], '.3f')} "
+            f"| {_fmt(f.get('coverage'), '.3f')} |")
     return lines
 
 

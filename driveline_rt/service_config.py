@@ -44,14 +44,17 @@ class FilesSection(_Strict):
     dbc: str = "../dbc/driveline_rt.dbc"
     vehicle: str = "truck_4x2.toml"
     gain_table: str = "gains_truck_4x2.json"
+    # learned values across restarts (onboard/learned_state.py); "" = $STATE_DIRECTORY/learned.json
+    state: str = ""
 
 
 class LoopSection(_Strict):
     period_s: float = Field(default=0.01, gt=0.0, le=1.0)
     observer: Literal["hybrid", "linear", "static"] = "hybrid"
-    # after a gear engages the observer runs this many periods of the first driveline mode
-    # before it claims a torque (observer.HybridObserver)
-    settle_periods: float = Field(default=1.0, ge=0.0, le=20.0)
+    # after a gear engages the observer runs its transient gains (0.2 s, from the gain table)
+    # and at least this many periods of the first driveline mode before it claims a torque
+    # (observer.HybridObserver)
+    settle_periods: float = Field(default=0.0, ge=0.0, le=20.0)
 
 
 class J1939NameFields(_Strict):

@@ -63,6 +63,9 @@ class ObserverInputs:
     gear: int = 0  # 0 neutral, negative reverse, 1..n forward
     gear_ratio: float = math.nan  # actual ratio reported by the transmission, nan if unknown
     coupled: bool = False  # driveline engaged, no shift in process, converter locked (if any)
+    # driveline engaged and converter locked, shift in process or not: the observer already
+    # runs (unpublished) while an AMT ramps the torque back up after the clutch closed
+    engaged: bool = False
     valid: bool = False  # every required input fresh and available
     invalid_inputs: int = 0  # InputFlag bits of the inputs that made ``valid`` False
 
@@ -80,3 +83,5 @@ class ObserverOutputs:
     backlash_pos_rad: float = 0.0  # theta_b
     gear: int = 0
     resets: int = 0  # divergence resets since start
+    backlash_half_rad_est: float = math.nan  # learned lumped backlash half-size (wear), rad
+    ratio_error_est: float = math.nan  # learned speed-ratio error: ω_w / (ω_e / i) − 1

@@ -67,6 +67,33 @@ def test_scalar_steady_state_gain_matches_the_closed_form():
     assert M[0, 0] == pytest.approx(P_exact / (P_exact + R), rel=1e-10)
 
 
+def test_scalar_transient_gains_follow_the_riccati_recursion_in_closed_form():
+    # x+ = a x + w, y = x + v from P0: M_j = P_j/(P_j + R), P_j+1 = a² P_j R/(P_j + R) + Q
+    a, Q, R, P0 = 0.9, 0.5, 2.0, 100.0
+    # (a second output that sees nothing, so every measurement subset exists)
+    C, Rm = np.array([[1.0], [0.0]]), np.diag([R, 1.0])
+    steps = dg.transient_gains(np.array([[a]]), C, np.array([[Q]]), Rm, [(0,)],
+                               np.array([[P0]]), 6)
+    P = P0
+    for step in steps:
+        assert step["engine"][0, 0] == pytest.approx(P / (P + R), rel=1e-12)
+        assert step["wheel"][0, 1] == 0.0
+        P = a * a * P * R / (P + R) + Q
+    # from a large P0 the first gain nearly takes the measurement; they fall towards steady
+    M_ss, _ = dg.steady_state_filter_gain(np.array([[a]]), np.array([[1.0]]), np.array([[Q]]),
+                                          np.array([[R]]))
+    assert steps[0]["engine"][0, 0] > 0.97
+    assert steps[-1]["engine"][0, 0] == pytest.approx(M_ss[0, 0], rel=0.05)
+
+
+def test_table_has_0_2_s_of_transient_contact_gains_per_gear(table):
+    n = round(table.settings.transient_s / table.period_s)
+    assert n == 20
+    for g in table.gears:
+        assert len(g.contact.transient) == n and g.backlash.transient == ()
+        assert np.all(g.contact.transient[0]["both"][tm.IDX_THETA_B] == 0.0)  # unobservable
+
+
 def test_python_control_dlqe_is_the_predictor_form_of_our_filter_gain():
     """dlqe returns L = A_d·M (predictor form), MATLAB returns M; the runtime uses M."""
     p = tm.derive_two_mass(V, 6)

@@ -394,18 +394,15 @@ def _valid_for_s(t: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def test_first_estimates_after_a_shift_are_not_false_torque(runtime, upshift):
     """A gear re-engages with the first driveline mode ringing, up to 70 % of peak away from
-    the quasi-static torque the observer restarts from: it settles before it claims."""
+    the quasi-static torque the observer restarts from: the transient gains of the table lock
+    on before it claims (no extra settling time: ``settle_periods`` 0 is the default)."""
     trace, frames = upshift
-    r = _run(runtime.pipeline(), frames, float(trace.t_s[-1]))
+    pipe = EstimationPipeline(runtime.db, runtime.mapping, runtime.table, settle_periods=0)
+    r = _run(pipe, frames, float(trace.t_s[-1]))
     valid = r["valid"]
     err = np.abs(r["torque"][valid] - _truth_at(trace, r["t"])[valid])
     assert valid.sum() > 400
     assert err.max() < 0.10 * np.max(np.abs(trace.shaft_torque_nm))
-    # without the settling, the same manoeuvre claims torques that far off
-    unsettled = EstimationPipeline(runtime.db, runtime.mapping, runtime.table, settle_periods=0)
-    r0 = _run(unsettled, frames, float(trace.t_s[-1]))
-    err0 = np.abs(r0["torque"][r0["valid"]] - _truth_at(trace, r0["t"])[r0["valid"]])
-    assert err0.max() > 0.3 * np.max(np.abs(trace.shaft_torque_nm))
 
 
 @pytest.mark.parametrize(("gear_raw", "ratio_raw", "why"), [

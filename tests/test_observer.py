@@ -22,6 +22,7 @@ from driveline_rt.signals import Mode, ObserverInputs, ObserverOutputs
 
 V = load_vehicle(default_vehicle_path())
 TABLE = design_table(V, created="2026-01-01T00:00:00Z")
+TRANSIENT_TICKS = len(TABLE.gear(1).contact.transient)
 
 
 def coupled_inputs(gear: int, ww: float = 10.0, torque_nm: float = 500.0) -> ObserverInputs:
@@ -33,10 +34,12 @@ def coupled_inputs(gear: int, ww: float = 10.0, torque_nm: float = 500.0) -> Obs
 
 def started(gear: int = 4, settle_periods: float = 0.0, **kw,
             ) -> tuple[HybridObserver, ObserverInputs, ObserverOutputs]:
-    """An observer one tick after a gear engaged (no settling time unless asked for)."""
+    """An observer just past its transient gains after a gear engaged (no further settling
+    time unless asked for)."""
     obs = HybridObserver(TABLE, settle_periods=settle_periods)
     inp, out = coupled_inputs(gear, **kw), ObserverOutputs()
-    obs.step(inp, out)
+    for _ in range(TRANSIENT_TICKS + 1):
+        obs.step(inp, out)
     return obs, inp, out
 
 
@@ -148,10 +151,13 @@ def test_reinitialises_from_measurements_when_a_gear_engages_and_keeps_the_slope
     obs.step(inp, out)
     assert not out.valid
     up = coupled_inputs(5, ww=12.0, torque_nm=800.0)
-    obs.step(up, out)
+    for _ in range(TRANSIENT_TICKS + 1):
+        obs.step(up, out)
     assert out.valid and out.gear == 5 and out.mode == Mode.CONTACT
     assert out.engine_speed_rad_s == pytest.approx(12.0 * V.total_ratio(5), rel=0.01)
-    assert out.shaft_torque_nm == pytest.approx(800.0 * V.total_ratio(5), rel=0.05)
+    # the start is u·i; the transient gains then trust these speeds (constant, though the
+    # torque would accelerate the truck) and take part of it out
+    assert 0.0 < out.shaft_torque_nm < 1.05 * 800.0 * V.total_ratio(5)
     assert obs.x[4] == pytest.approx(0.02, abs=0.005)
 
 
@@ -170,6 +176,98 @@ def test_claims_no_torque_for_one_period_of_the_first_mode_after_a_gear_engages(
         assert out.gear == 5 and out.mode == Mode.CONTACT  # the mode is known, the torque not yet
     obs.step(up, out)
     assert out.valid and math.isfinite(out.shaft_torque_nm)
+
+
+def test_a_valid_torque_within_0_3_s_of_an_engagement_from_the_transient_gains():
+    obs, inp, out = started(gear=4, ww=12.0, torque_nm=800.0)
+    inp.coupled = False
+    obs.step(inp, out)
+    up = coupled_inputs(5, ww=12.0, torque_nm=800.0)
+    ticks = 0
+    while True:
+        obs.step(up, out)
+        ticks += 1
+        if out.valid:
+            break
+        assert out.mode == Mode.CONTACT and math.isnan(out.shaft_torque_nm)
+    assert ticks * TABLE.period_s <= 0.3
+    assert ticks == TRANSIENT_TICKS + 1
+    assert 0.0 < out.shaft_torque_nm < 1.05 * 800.0 * V.total_ratio(5)
+
+
+def test_transient_gains_are_larger_than_the_steady_ones_and_tend_to_them():
+    co = TABLE.gear(4).contact
+    first, last = co.transient[0]["both"], co.transient[-1]["both"]
+    steady = co.gains["both"]
+    twist = tm.IDX_DTHETA
+    assert np.abs(first[twist]).max() > 3.0 * np.abs(steady[twist]).max()
+    assert (np.abs(last[twist] - steady[twist]).max()
+            < np.abs(first[twist] - steady[twist]).max())
+    assert TABLE.gear(4).backlash.transient == ()
+
+
+def test_engaged_during_a_shift_runs_the_filter_but_claims_no_torque():
+    obs, inp, out = started(gear=4, ww=12.0, torque_nm=800.0)
+    inp.coupled = False
+    obs.step(inp, out)
+    up = coupled_inputs(5, ww=12.0, torque_nm=800.0)
+    up.coupled, up.engaged = False, True  # clutch closed, ETC1 still says shift in process
+    for _ in range(TRANSIENT_TICKS + 5):
+        obs.step(up, out)
+        assert not out.valid and out.mode == Mode.DECOUPLED
+    up.coupled = True  # the shift ends: the transient has already run
+    obs.step(up, out)
+    assert out.valid and 0.0 < out.shaft_torque_nm < 1.05 * 800.0 * V.total_ratio(5)
+
+
+def _steady_drive(obs, ticks: int, gear: int = 8, ww: float = 20.0, torque_nm: float = 900.0,
+                  ratio_error: float = 0.0):
+    """Constant speed and torque; the wheel sensor reads ``1 + ratio_error`` times the engine's
+    speed over i (a rolling radius that much off)."""
+    inp, out = coupled_inputs(gear, ww=ww, torque_nm=torque_nm), ObserverOutputs()
+    inp.wheel_speed_rad_s = ww * (1.0 + ratio_error)
+    for _ in range(ticks):
+        obs.step(inp, out)
+    return inp, out
+
+
+def test_a_speed_ratio_error_is_learned_and_does_not_become_a_torque_bias():
+    obs = HybridObserver(TABLE)
+    ref = HybridObserver(TABLE, hybrid=False)  # the linear baseline learns nothing
+    _, out = _steady_drive(obs, 2000, ratio_error=0.005)
+    _, out_ref = _steady_drive(ref, 2000, ratio_error=0.005)
+    assert obs.ratio_error_est == pytest.approx(0.005, abs=0.0005)
+    assert out.ratio_error_est == obs.ratio_error_est
+    p = TABLE.gear(8).two_mass
+    quasi_static = p.i_total * (900.0 - p.b_total * 20.0 * p.i_total)  # engine losses out
+    # an 0.5 % ratio error is about 1.7 kN m of torque bias in gear 8 for a filter that
+    # trusts the vehicle file
+    assert abs(out_ref.shaft_torque_nm - quasi_static) > 1000.0
+    assert out.shaft_torque_nm == pytest.approx(quasi_static, abs=300.0)
+
+
+def test_learned_values_restore_within_their_bounds():
+    obs = HybridObserver(TABLE)
+    bl = V.backlash.half_rad
+    obs.restore({"backlash_half_rad_est": 10.0, "ratio_error_est": -0.2})
+    assert obs.backlash_half_rad_est == pytest.approx(3.0 * bl)
+    assert obs.ratio_error_est == pytest.approx(-0.05)
+    obs.restore({"backlash_half_rad_est": 0.5 * bl, "ratio_error_est": 0.004})
+    assert obs.learned() == {"backlash_half_rad_est": pytest.approx(0.5 * bl),
+                             "ratio_error_est": pytest.approx(0.004),
+                             "ratio_error_by_gear": [None] * TABLE.n_gears}
+    g = TABLE.gear(8).two_mass
+    assert obs._gears[7].alpha == pytest.approx(g.alpha - bl + 0.5 * bl)
+    # per gear: a gear's own value comes back when it is engaged again, bounded too
+    by_gear = [None] * TABLE.n_gears
+    by_gear[2], by_gear[7] = 0.01, 0.3
+    obs.restore({"backlash_half_rad_est": bl, "ratio_error_est": 0.0,
+                 "ratio_error_by_gear": by_gear})
+    obs._select_ratio_gear(3)
+    assert obs.ratio_error_est == pytest.approx(0.01)
+    obs._select_ratio_gear(8)
+    assert obs.ratio_error_est == pytest.approx(0.05)
+    assert obs.learned()["ratio_error_by_gear"][2] == pytest.approx(0.01)
 
 
 def test_torque_is_continuous_across_a_gear_change_without_decoupling():

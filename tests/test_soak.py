@@ -55,11 +55,11 @@ def test_soak_command_offline_and_live_on_the_virtual_bus_accounts_for_everythin
     assert abs(live["ticks_expected"] - live["ticks"] - live["skipped_ticks"]) <= 1
     assert live["frames_out"] + live["frames_out_dropped"] == live["frames_out_expected"]
     assert live["frames_out_seen"] == live["frames_out"] and live["alive_gaps"] == 0
-    # DRV_EST1 every tick, EST2 every 10th, STATUS every 100th
+    # DRV_EST1 every tick, EST2 and EST3 every 10th, STATUS and STATUS2 every 100th
     n = live["ticks"]
-    # DRV_STATUS and DRV_STATUS2 each second; nothing in the 250 ms of the address claim
-    assert 0 < live["frames_held"] <= 25 + 3
-    assert live["frames_out_expected"] == n + n // 10 + 2 * (n // 100) - live["frames_held"]
+    # nothing in the 250 ms of the address claim
+    assert 0 < live["frames_held"] <= 25 + 2 * 3 + 2
+    assert live["frames_out_expected"] == n + 2 * (n // 10) + 2 * (n // 100) - live["frames_held"]
 
 
 def test_repeated_frames_cover_the_duration_in_time_order_without_overlap(frames):

@@ -265,7 +265,8 @@ def soak_live(runtime: LoadedRuntime, frames: list[tuple[float, int, bytes]], du
     # frame sent falls inside the service's run
     enc = service.encoder
     peer = _Peer(ecu_bus, frames, duration_s, filters,
-                 {enc.est1_id, enc.est2_id, enc.status_id, enc.status2_id}, enc.est1_id)
+                 {enc.est1_id, enc.est2_id, enc.status_id, enc.status2_id, enc.est3_id}
+                 - {None}, enc.est1_id)
     period = cfg.loop.period_s
     loop_s = duration_s + 1.0
     part.rss_start_mib = rss_mib()

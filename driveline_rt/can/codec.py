@@ -489,6 +489,12 @@ class OutputEncoder:
         self.status2_id = self._status2.can_id if self._status2 is not None else None
         self.est1_id = self._est1.can_id
         self.est2_id = self._est2.can_id
+        # DRV_EST3 (the learned values) is optional: a DBC without it still runs the service
+        est3 = next((m for m in db.messages if m.name == "DRV_EST3"), None)
+        self._est3 = None if est3 is None else _Packer(est3, make_can_id(
+            priority_of(est3.frame_id), pgn_of(est3.frame_id), source_address))
+        self.est3_id = None if self._est3 is None else self._est3.can_id
+        self._raws3: dict[str, int] = dict.fromkeys(self._est3.specs if self._est3 else (), 0)
         self.status_id = self._status.can_id
         self.source_address = source_address
         self._raws1: dict[str, int] = dict.fromkeys(self._est1.specs, 0)
@@ -524,6 +530,17 @@ class OutputEncoder:
         r["EstEngineSpeed"] = p.raw("EstEngineSpeed", out.engine_speed_rad_s)
         r["EstWheelSpeed"] = p.raw("EstWheelSpeed", out.wheel_speed_rad_s)
         r["EstBacklashPos"] = p.raw("EstBacklashPos", out.backlash_pos_rad)
+        r["AliveCounter"] = p.next_alive()
+        return p.pack(r)
+
+    def encode_est3(self, out: ObserverOutputs) -> bytearray | None:
+        """The learned backlash half-size and speed-ratio error; None without DRV_EST3."""
+        p = self._est3
+        if p is None:
+            return None
+        r = self._raws3
+        r["EstBacklashHalf"] = p.raw("EstBacklashHalf", out.backlash_half_rad_est)
+        r["EstRatioError"] = p.raw("EstRatioError", out.ratio_error_est)
         r["AliveCounter"] = p.next_alive()
         return p.pack(r)
 

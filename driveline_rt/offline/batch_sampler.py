@@ -53,6 +53,7 @@ class TickInputs:
     gear: list[int]
     gear_ratio: list[float]
     coupled: list[bool]
+    engaged: list[bool]
     valid: list[bool]
     invalid: list[int]
 
@@ -105,14 +106,15 @@ def _fields(sampler: Sampler, value: list, fresh: list, avail: list
     gear = np.where(avail[CURRENT_GEAR], np.rint(value[CURRENT_GEAR]), 0.0)
     tcl = TORQUE_CONVERTER_LOCKUP
     locked = np.where(fresh[tcl], value[tcl] == 1.0, not required[tcl])
-    coupled = (fresh[DRIVELINE_ENGAGED] & (value[DRIVELINE_ENGAGED] == 1.0)
-               & fresh[SHIFT_IN_PROCESS] & (value[SHIFT_IN_PROCESS] == 0.0) & locked)
+    engaged = fresh[DRIVELINE_ENGAGED] & (value[DRIVELINE_ENGAGED] == 1.0) & locked
+    coupled = engaged & fresh[SHIFT_IN_PROCESS] & (value[SHIFT_IN_PROCESS] == 0.0)
     return TickInputs(
         torque=torque.tolist(), engine_speed=value[ENGINE_SPEED].tolist(),
         wheel_speed=value[WHEEL_SPEED].tolist(), engine_speed_new=[], wheel_speed_new=[],
         gear=gear.astype(np.int64).tolist(),
         gear_ratio=np.where(fresh[GEAR_RATIO], value[GEAR_RATIO], math.nan).tolist(),
-        coupled=coupled.tolist(), valid=(invalid == 0).tolist(), invalid=invalid.tolist()), \
+        coupled=coupled.tolist(), engaged=engaged.tolist(), valid=(invalid == 0).tolist(),
+        invalid=invalid.tolist()), \
         stale
 
 

@@ -27,7 +27,8 @@ from driveline_rt.onboard.pipeline import EstimationPipeline
 from driveline_rt.signals import ObserverOutputs
 
 EST_HEADER = ("t_s", "shaft_torque_nm", "road_slope_rad", "mode", "valid", "gear",
-              "engine_speed_rad_s", "wheel_speed_rad_s", "backlash_pos_rad", "invalid_inputs")
+              "engine_speed_rad_s", "wheel_speed_rad_s", "backlash_pos_rad", "invalid_inputs",
+              "backlash_half_rad_est", "ratio_error_est")
 
 
 #: Runs of fewer frames are fed one by one: sampling a run costs about 0.3 ms of numpy calls,
@@ -129,6 +130,7 @@ class _Ticker:
             inputs.gear = sampled.gear[k]
             inputs.gear_ratio = sampled.gear_ratio[k]
             inputs.coupled = sampled.coupled[k]
+            inputs.engaged = sampled.engaged[k]
             inputs.valid = sampled.valid[k]
             inputs.invalid_inputs = invalid = sampled.invalid[k]
             step(inputs, out)
@@ -139,7 +141,8 @@ class _Ticker:
         if self.rows is not None:
             self.rows.append((tr, out.shaft_torque_nm, out.road_slope_rad, out.mode, out.valid,
                               out.gear, out.engine_speed_rad_s, out.wheel_speed_rad_s,
-                              out.backlash_pos_rad, invalid))
+                              out.backlash_pos_rad, invalid, out.backlash_half_rad_est,
+                              out.ratio_error_est))
         if self.on_tick is not None:
             self.on_tick(tr, out)
         self.n += 1
@@ -258,4 +261,4 @@ def write_estimates(rows: list[tuple], path: str | Path) -> None:
         w.writerow(EST_HEADER)
         for r in rows:
             w.writerow((f"{r[0]:.4f}", repr(r[1]), repr(r[2]), r[3], int(r[4]), r[5],
-                        repr(r[6]), repr(r[7]), repr(r[8]), r[9]))
+                        repr(r[6]), repr(r[7]), repr(r[8]), r[9], repr(r[10]), repr(r[11])))

@@ -19,7 +19,7 @@ import numpy as np
 from driveline_rt.errors import ConfigError, GainTableMismatch
 from driveline_rt.params import VehicleParams
 
-FORMAT = "driveline-rt-gain-table/2"
+FORMAT = "driveline-rt-gain-table/3"
 MODES = ("contact", "backlash")
 
 
@@ -38,6 +38,7 @@ class TwoMassParams:
     slope_gain: float  # m g r_w: torque per rad of road slope
     alpha: float  # backlash half-size, wheel side: lumped backlash + clutch pre-damper zone
     rim_share: float = 0.0  # β = k_drivel / k_tyres: share of the twist between rim and vehicle
+    backlash_half_rad: float = 0.0  # the lumped backlash part of ``alpha`` (the file's)
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,9 @@ class DesignSettings:
     wheel_speed_period_s: float = 0.02
     engine_speed_delay_s: float | None = None
     wheel_speed_delay_s: float = 0.0
+    #: length of the transient gain sequence after a (re-)initialisation; the torque is
+    #: claimed once it has run (issue 10: valid within 0.3 s of an engagement)
+    transient_s: float = 0.2
 
     def __post_init__(self) -> None:
         if self.engine_speed_delay_s is None:
@@ -70,7 +74,8 @@ class DesignSettings:
         return {"period_s": self.period_s, "engine_speed_period_s": self.engine_speed_period_s,
                 "wheel_speed_period_s": self.wheel_speed_period_s,
                 "engine_speed_delay_s": self.engine_speed_delay_s,
-                "wheel_speed_delay_s": self.wheel_speed_delay_s}
+                "wheel_speed_delay_s": self.wheel_speed_delay_s,
+                "transient_s": self.transient_s}
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,9 @@ class ModeTable:
     observable_states: int
     spectral_radius: float
     periodic_spectral_radius: float
+    #: contact mode: per tick after a (re-)initialisation, the time-varying gains (same keys as
+    #: ``gains``) from a large initial covariance; empty for backlash
+    transient: tuple[dict[str, np.ndarray], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -138,7 +146,9 @@ def _mode_from_json(d: dict) -> ModeTable:
                      gains={k: arr(v) for k, v in d["gains"].items()},
                      observable_states=int(d["observable_states"]),
                      spectral_radius=float(d["spectral_radius"]),
-                     periodic_spectral_radius=float(d["periodic_spectral_radius"]))
+                     periodic_spectral_radius=float(d["periodic_spectral_radius"]),
+                     transient=tuple({k: np.array(v) for k, v in step.items()}
+                                     for step in d.get("transient", ())))
 
 
 def table_from_json(d: dict, source: str = "<string>") -> GainTable:

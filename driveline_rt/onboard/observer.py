@@ -36,7 +36,31 @@ _SUBSETS = ("both", "engine", "wheel")
 
 #: Periods of the first driveline mode the observer runs after a gear engages before it claims
 #: a torque (``HybridObserver``; ``loop.settle_periods`` of the service config).
-DEFAULT_SETTLE_PERIODS = 1.0
+DEFAULT_SETTLE_PERIODS = 0.0
+
+#: Time constant of the speed-ratio error estimate (s of steady contact).
+RATIO_TIME_S = 2.0
+#: Bound of the speed-ratio error estimate (a tyre is not 5 % off).
+RATIO_ERROR_MAX = 0.05
+#: Ticks of uninterrupted contact before the ratio is learned (the twist of a re-contact settles).
+RATIO_CONTACT_TICKS = 50
+#: Minimum wheel speed (rad/s) for learning the ratio: the mismatch is relative to it.
+RATIO_MIN_WHEEL_RAD_S = 3.0
+#: The ratio is learned while the engine torque is within this share of its mean over the
+#: last RATIO_STEADY_TIME_S.
+RATIO_STEADY_SHARE = 0.1
+RATIO_STEADY_TIME_S = 0.5
+#: ... and while the estimated twist rate is below this share of the wheel speed.
+RATIO_RINGING_SHARE = 0.02
+#: Minimum engine torque (N m) for learning the ratio: near zero torque the truth may be rolling
+#: in the backlash, and its drift there is no ratio error.
+RATIO_MIN_ENGINE_TORQUE_NM = 200.0
+#: Longest time, in ticks, one wheel-speed update stands for in the ratio estimate.
+RATIO_MAX_GAP_TICKS = 20
+#: Share of a re-contact's measured contact-point error taken into the backlash estimate.
+BACKLASH_LEARN_RATE = 0.5
+#: The backlash estimate stays within these multiples of the vehicle file's.
+BACKLASH_BOUNDS = (0.3, 3.0)
 
 
 class _ModeCoeffs:
@@ -65,11 +89,30 @@ class _ModeCoeffs:
 
 
 class _GearCoeffs:
-    __slots__ = ("alpha", "backlash", "c", "contact", "gear", "i_total", "k", "kc", "ratio",
-                 "ratio_tol", "settle_ticks")
+    __slots__ = (
+        "alpha",
+        "alpha_pre",
+        "backlash",
+        "c",
+        "contact",
+        "gear",
+        "i_total",
+        "k",
+        "kc",
+        "learn_resolved",
+        "learn_ticks",
+        "n_transient",
+        "ratio",
+        "ratio_tol",
+        "ratio_wait",
+        "rim_rate",
+        "settle_coupled_ticks",
+        "settle_ticks",
+        "transient",
+    )
 
     def __init__(self, g: GearTable, period_s: float, settle_periods: float,
-                 ratio_tolerance: float) -> None:
+                 ratio_tolerance: float, wheel_speed_period_s: float) -> None:
         p = g.two_mass
         self.gear = g.gear
         self.ratio = g.ratio
@@ -79,9 +122,32 @@ class _GearCoeffs:
         self.c = p.c_drivel
         self.kc = p.k_drivel / p.c_drivel
         self.alpha = p.alpha
+        # α = the lumped backlash (learned online) + the clutch pre-stage zone (fixed)
+        self.alpha_pre = p.alpha - p.backlash_half_rad
         self.contact = _ModeCoeffs(g.contact)
         self.backlash = _ModeCoeffs(g.backlash)
-        self.settle_ticks = round(settle_periods / (first_mode_hz(g) * period_s))
+        self.transient = tuple(
+            tuple(tuple(float(v) for row in step[s] for v in row) for s in _SUBSETS)
+            for step in g.contact.transient)
+        self.n_transient = len(self.transient)
+        period_ticks = 1.0 / (first_mode_hz(g) * period_s)
+        self.settle_ticks = max(round(settle_periods * period_ticks), len(self.transient))
+        # ``settle_periods`` counts again from the end of a shift (ETC1 'shift in process'
+        # cleared): an automatic engages long before that, its driveline ringing from the shift
+        self.settle_coupled_ticks = round(settle_periods * period_ticks)
+        # after a re-contact, the twist corrections of half a period of the first mode (and
+        # at least 0.3 s) measure how far off the contact point was
+        self.learn_ticks = max(round(0.5 * period_ticks), round(0.3 / period_s))
+        # ... if that half period holds three wheel speeds or more: with fewer (the recorded
+        # truck's 100 ms EBC2 against its 4-5 Hz first mode) the estimate's ringing after a
+        # shift passes for reversals, and the backlash estimate ran to its bound
+        self.learn_resolved = 0.5 * period_ticks * period_s >= 3.0 * wheel_speed_period_s
+        # the ratio is learned from one period of the first mode after the engine torque
+        # settled: a mean begun in the ringing of a torque step is biased by its first swing
+        self.ratio_wait = round(period_ticks)
+        # a torque change per tick as the rate it twists the driveline between engine and rim
+        # (the sensor's share 1 − β of the twist, two_mass.c_measured)
+        self.rim_rate = (1.0 - p.rim_share) / (p.k_drivel * period_s)
 
 
 def first_mode_hz(g: GearTable) -> float:
@@ -124,21 +190,29 @@ class HybridObserver:
     """
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
-    __slots__ = ("_div_count", "_div_e", "_div_ticks", "_div_w", "_drag", "_gears",
-                 "_last_torque", "_min_ww", "_n_gears", "_need_init", "_res_prev", "_roll",
-                 "_settle", "_slip_a", "_slip_f", "_slip_gear", "_slope_known",
-                 "_speed_ratio_tol", "_u_prev", "gear", "hybrid", "mode", "outliers", "resets",
-                 "table", "x")
+    __slots__ = ("_bl", "_bl_file", "_bl_max", "_bl_min", "_contact_run", "_div_count", "_div_e",
+                 "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a", "_eps_gear",
+                 "_eps_n", "_eps_saved", "_gears", "_inv_ratio", "_last_torque", "_learn_sign",
+                 "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
+                 "_res_prev", "_roll", "_settle", "_slip_a", "_slip_f", "_slip_gear",
+                 "_slope_known", "_speed_ratio_tol", "_steady_run", "_torque_at_w", "_tr",
+                 "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev",
+                 "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets", "table",
+                 "x")
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
                  min_wheel_speed_rad_s: float = 0.5,
                  divergence_engine_rad_s: float = 40.0, divergence_wheel_rad_s: float = 4.0,
                  divergence_ticks: int = 25,
-                 settle_periods: float = DEFAULT_SETTLE_PERIODS) -> None:
+                 settle_periods: float = DEFAULT_SETTLE_PERIODS,
+                 ratio_time_s: float = RATIO_TIME_S,
+                 backlash_learn_rate: float = BACKLASH_LEARN_RATE,
+                 backlash_bounds: tuple[float, float] = BACKLASH_BOUNDS) -> None:
         self.table = table
         self.hybrid = hybrid
-        self._gears = tuple(_GearCoeffs(g, table.period_s, settle_periods, ratio_tolerance)
+        self._gears = tuple(_GearCoeffs(g, table.period_s, settle_periods, ratio_tolerance,
+                                        table.settings.wheel_speed_period_s)
                             for g in table.gears)
         self._n_gears = len(self._gears)
         self._roll = table.resistance_roll_nm
@@ -163,6 +237,100 @@ class HybridObserver:
         self._last_torque = 0.0
         self._u_prev = 0.0  # inputs held over the last prediction (for the delayed outputs)
         self._res_prev = 0.0
+        # learned: relative speed-ratio error ε (wheel / (engine / i) − 1) and the lumped
+        # backlash half-size (the same at every gear: it is the final drive's and the shafts')
+        self._eps = 0.0
+        self._inv_ratio = 1.0
+        # the linear baseline stays what a user would build without this work: nothing learned
+        self._eps_a = table.period_s / ratio_time_s if hybrid else 0.0
+        self._u_slow_a = table.period_s / RATIO_STEADY_TIME_S
+        # learning ticks since power-on, from 50: the first gain is 1/50, not a single sample
+        self._eps_n = 50
+        # per gear (a gear's ratio error is its own; a rolling-radius error is every gear's, so
+        # a gear not yet seen starts from the gear last driven in): [ε, learning ticks] or None
+        self._eps_saved: list[list[float] | None] = [None] * len(table.gears)
+        self._eps_gear = 0
+        # ticks since the previous wheel-speed update, at most RATIO_MAX_GAP_TICKS: the ratio
+        # is learned on the ticks a wheel speed arrives, each weighted by the time it stands for
+        self._w_gap = 0
+        # engine torque low-passed over RATIO_STEADY_TIME_S: the ratio is learned while the
+        # engine torque stays near it (steady driving: the mean twist rate is zero there)
+        self._u_slow = 0.0
+        self._steady_run = 0  # ticks the engine torque has stayed near _u_slow
+        self._torque_at_w = 0.0  # the torque estimate at the previous wheel-speed update
+        self._was_coupled = False
+        self._bl_file = table.gears[0].two_mass.backlash_half_rad
+        self._bl = self._bl_file
+        self._bl_min = backlash_bounds[0] * self._bl_file
+        self._bl_max = backlash_bounds[1] * self._bl_file
+        self.backlash_learn_rate = backlash_learn_rate if hybrid else 0.0
+        self._tr = 0  # ticks since the last (re-)initialisation (transient gains)
+        self._x1_prev = 0.0  # posterior wheel speed of the previous contact tick
+        self._e_delay_ticks = table.settings.delays_s[0] / table.period_s
+        self._contact_run = 0  # consecutive contact ticks
+        self._leave_sign = 0.0  # stop the last contact was left at (±1), 0: none
+        self._learn_win = 0  # ticks left in the window after a re-contact
+        self._learn_sum = 0.0
+        self._learn_sign = 0.0
+
+    # -- learned values ----------------------------------------------------------------------
+
+    @property
+    def ratio_error_est(self) -> float:
+        """Learned relative speed-ratio error: measured wheel speed / (engine speed / i) − 1."""
+        return self._eps
+
+    @property
+    def backlash_half_rad_est(self) -> float:
+        """Learned lumped backlash half-size (rad, wheel side), without the clutch pre-stage."""
+        return self._bl
+
+    def learned(self) -> dict:
+        """What a restart should keep (the service writes it to its state file)."""
+        self._select_ratio_gear(self._eps_gear)  # the current gear's value into the list
+        by_gear = [None if s is None else s[0] for s in self._eps_saved]
+        return {"backlash_half_rad_est": self._bl, "ratio_error_est": self._eps,
+                "ratio_error_by_gear": by_gear}
+
+    def restore(self, learned: dict) -> None:
+        """Start from values ``learned()`` returned (clamped to the bounds)."""
+        self.set_ratio_error(float(learned.get("ratio_error_est", 0.0)))
+        self._eps_n = 1 << 30  # a restored value is refined slowly, not averaged afresh
+        by_gear = learned.get("ratio_error_by_gear")
+        if isinstance(by_gear, list) and len(by_gear) == len(self._eps_saved):
+            for k, e in enumerate(by_gear):
+                if isinstance(e, (int, float)) and _isfinite(e):
+                    self._eps_saved[k] = [min(max(float(e), -RATIO_ERROR_MAX), RATIO_ERROR_MAX),
+                                          float(1 << 30)]
+        self.set_backlash_half(float(learned.get("backlash_half_rad_est", self._bl_file)))
+
+    def _select_ratio_gear(self, gear: int) -> None:
+        """Keep the ratio error learned in the gear driven so far, take up ``gear``'s (or, for
+        a gear not seen yet, go on from the current value, learning it afresh)."""
+        old = self._eps_gear
+        if 1 <= old <= len(self._eps_saved):
+            self._eps_saved[old - 1] = [self._eps, float(self._eps_n)]
+        if 1 <= gear <= len(self._eps_saved):
+            saved = self._eps_saved[gear - 1]
+            if saved is None:
+                self._eps_n = 50
+            else:
+                self.set_ratio_error(saved[0])
+                self._eps_n = int(saved[1])
+        self._eps_gear = gear
+
+    def set_ratio_error(self, eps: float) -> None:
+        eps = min(max(eps, -RATIO_ERROR_MAX), RATIO_ERROR_MAX) if _isfinite(eps) else 0.0
+        self._eps = eps
+        self._inv_ratio = 1.0 / (1.0 + eps)
+
+    def set_backlash_half(self, half_rad: float) -> None:
+        if not _isfinite(half_rad):
+            half_rad = self._bl_file
+        b = min(max(half_rad, self._bl_min), self._bl_max)
+        self._bl = b
+        for g in self._gears:
+            g.alpha = g.alpha_pre + b
 
     def reset(self) -> None:
         """Forget everything, including the slope estimate."""
@@ -191,9 +359,17 @@ class HybridObserver:
             self._need_init = True
             self._publish_invalid(out, _INVALID)
             return
+        us = self._u_slow
+        us += self._u_slow_a * (u - us) if _isfinite(us) else u - us
+        self._u_slow = us
+        self._steady_run = (self._steady_run + 1
+                            if abs(u - us) < RATIO_STEADY_SHARE * abs(us) else 0)
         gear = inp.gear
+        if gear != self._eps_gear and gear > 0:
+            self._select_ratio_gear(gear)
+        ww *= self._inv_ratio  # the learned speed-ratio error out of the wheel speed
         g = self._gears[gear - 1] if 1 <= gear <= self._n_gears else None
-        if g is None or not inp.coupled:
+        if g is None or not (inp.coupled or inp.engaged):
             self._slip_gear = 0
             coupled = False
         else:
@@ -227,8 +403,17 @@ class HybridObserver:
         i_tot = g.i_total
         x0, x1, x2, x3, x4, x5 = x
 
-        # 1. Eq. (7) on the prior.
-        if self.hybrid:
+        if inp.coupled != self._was_coupled:
+            self._was_coupled = inp.coupled
+            if inp.coupled:
+                self._settle = max(self._settle, g.settle_coupled_ticks)
+
+        # 1. Eq. (7) on the prior; during the transient gains the twist is still a guess, so the
+        # mode is contact and the stop is the one the torque's sign says (step 3).
+        transient = self._tr < g.n_transient
+        if transient:
+            contact = True
+        elif self.hybrid:
             h = x0 / i_tot - x1 + kc * (x2 - x3)
             if x3 >= alpha:
                 contact = h > 0.0
@@ -239,6 +424,33 @@ class HybridObserver:
         else:
             contact = True
         co = g.contact if contact else g.backlash
+        # Reversal bookkeeping for the backlash estimate: a crossing is leaving contact at one
+        # stop and regaining it at the other; the window after it measures the contact point.
+        if contact:
+            if self.mode == _BACKLASH:
+                sgn = 1.0 if x3 > 0.0 else -1.0
+                if self._leave_sign == -sgn and self.backlash_learn_rate and g.learn_resolved:
+                    self._learn_win = g.learn_ticks
+                    self._learn_sum = 0.0
+                    self._learn_sign = sgn
+                self._leave_sign = 0.0
+                self._contact_run = 0
+            self._contact_run += 1
+        else:
+            if self.mode == _CONTACT:
+                self._leave_sign = 1.0 if x3 > 0.0 else -1.0
+            if self._learn_win:
+                # back into the backlash before the window ended: the contact was declared
+                # early (a larger backlash); what the filter took out so far says how much
+                self._learn_win = 0
+                self.set_backlash_half(self._bl - self.backlash_learn_rate * 0.5
+                                       * self._learn_sign * self._learn_sum)
+                alpha = g.alpha
+            self._contact_run = 0
+        tr = self._tr
+        self._tr = tr + 1
+        gains = g.transient[tr] if transient else co.gains
+        x2_prior = x2
 
         # 2. Correction with the gain of the measurements that are new. A measurement whose
         # innovation is beyond the divergence bound is not used: one in-range glitch (a wheel
@@ -247,6 +459,8 @@ class HybridObserver:
         # a row mean the estimate, not the sensor, is off: reset from the measured speeds.
         e_new = inp.engine_speed_new
         w_new = inp.wheel_speed_new
+        w_gap = self._w_gap + 1
+        self._w_gap = 0 if w_new else min(w_gap, RATIO_MAX_GAP_TICKS)
         if e_new or w_new:
             c = co.C
             d = co.D
@@ -273,7 +487,7 @@ class HybridObserver:
                 self._div_count = 0
             # K is 6 x 2 row-major; with one measurement new only its column is used
             if e_new and w_new:
-                K = co.gains[0]
+                K = gains[0]
                 x0 += K[0] * r0 + K[1] * r1
                 x1 += K[2] * r0 + K[3] * r1
                 x2 += K[4] * r0 + K[5] * r1
@@ -281,7 +495,7 @@ class HybridObserver:
                 x4 += K[8] * r0 + K[9] * r1
                 x5 += K[10] * r0 + K[11] * r1
             elif e_new:
-                K = co.gains[1]
+                K = gains[1]
                 x0 += K[0] * r0
                 x1 += K[2] * r0
                 x2 += K[4] * r0
@@ -289,7 +503,7 @@ class HybridObserver:
                 x4 += K[8] * r0
                 x5 += K[10] * r0
             elif w_new:
-                K = co.gains[2]
+                K = gains[2]
                 x0 += K[1] * r1
                 x1 += K[3] * r1
                 x2 += K[5] * r1
@@ -300,10 +514,55 @@ class HybridObserver:
             x3 = alpha
         elif x3 < -alpha:
             x3 = -alpha
+        if self._learn_win:
+            # the twist the filter had to add after the re-contact, in the direction of travel,
+            # is how much earlier the truth made contact: 2 Δα of relative angle (ref. [3])
+            self._learn_sum += x2 - x2_prior
+            self._learn_win -= 1
+            if not self._learn_win:
+                old = alpha
+                self.set_backlash_half(self._bl - self.backlash_learn_rate * 0.5
+                                       * self._learn_sign * self._learn_sum)
+                alpha = g.alpha
+                x3 = self._learn_sign * alpha  # at the stop, the elastic twist kept
+                x2 += self._learn_sign * (alpha - old)
 
         # 3. Eq. (3) on the posterior.
         if contact:
             torque = g.c * (x0 / i_tot - x1 + kc * (x2 - x3))
+            if transient and self.hybrid and (torque > 0.0) != (x3 > 0.0):
+                x2 -= 2.0 * x3  # to the other stop, the elastic twist (the torque) kept
+                x3 = -x3
+            # The speed-ratio error, learned in steady contact: there the mean of
+            # ω_e/i − ω_w is the twist rate, which the change of the torque estimate gives;
+            # what is left over is the ratio error (relative to the wheel speed).
+            # The engine speed is on average ``_e_delay`` old: its lag behind an accelerating
+            # wheel side is taken out with the wheel side's estimated acceleration.
+            # From power-on the estimate is a running mean (gain 1/n), so a first value is
+            # there within seconds; then an exponential mean over ``ratio_time_s``.
+            if (self._eps_a and w_new and self._contact_run > RATIO_CONTACT_TICKS
+                    and self._steady_run > g.ratio_wait
+                    and not self._settle and inp.coupled and ww > RATIO_MIN_WHEEL_RAD_S
+                    and abs(u) > RATIO_MIN_ENGINE_TORQUE_NM):
+                lag = (x1 - self._x1_prev) * self._e_delay_ticks
+                d = (we / i_tot + lag - ww) / ww
+                # Steady only: a ringing driveline (the estimate twisting faster than 2 % of
+                # the wheel speed since the last wheel speed) gives a few samples of a swing,
+                # a biased mean. The twist rate selects; it is not subtracted from the
+                # mismatch, which would close a loop in which any ratio error with a
+                # drifting torque estimate fits.
+                twist_rate = (torque - self._torque_at_w) * g.rim_rate / w_gap
+                if -0.05 < d < 0.05 and abs(twist_rate) < RATIO_RINGING_SHARE * ww:
+                    n = self._eps_n = self._eps_n + w_gap
+                    a = w_gap / n if n * self._eps_a < 1.0 else min(1.0, w_gap * self._eps_a)
+                    eps = self._eps - a * d  # set_ratio_error, inline: it runs most ticks
+                    eps = (RATIO_ERROR_MAX if eps > RATIO_ERROR_MAX
+                           else -RATIO_ERROR_MAX if eps < -RATIO_ERROR_MAX else eps)
+                    self._eps = eps
+                    self._inv_ratio = 1.0 / (1.0 + eps)
+            self._x1_prev = x1
+            if w_new:
+                self._torque_at_w = torque
         else:
             torque = 0.0
         if not (_isfinite(torque) and _isfinite(x4)):
@@ -315,10 +574,14 @@ class HybridObserver:
         self._last_torque = torque
         mode = _CONTACT if contact else _BACKLASH
         self.mode = mode
-        if self._settle:
+        settling = self._settle
+        if settling:
             self._settle -= 1
+        if settling or not inp.coupled:
             out.shaft_torque_nm = math.nan
             out.valid = False
+            if not inp.coupled:
+                mode = _DECOUPLED  # published; ``self.mode`` keeps the filter's own
         else:
             out.shaft_torque_nm = torque
             out.valid = True
@@ -329,6 +592,8 @@ class HybridObserver:
         out.backlash_pos_rad = x3
         out.gear = gear
         out.resets = self.resets
+        out.backlash_half_rad_est = self._bl
+        out.ratio_error_est = self._eps
 
         # 4. Prediction; the resistance is a known input evaluated at the measured wheel speed.
         roll = self._roll if ww > 0.0 else (-self._roll if ww < 0.0 else 0.0)
@@ -381,6 +646,10 @@ class HybridObserver:
         self._need_init = False
         self._div_count = 0
         self._settle = g.settle_ticks
+        self._tr = 0
+        self._contact_run = 0
+        self._leave_sign = 0.0
+        self._learn_win = 0
 
     def _change_gear(self, g: _GearCoeffs, we: float) -> None:
         """A gear change without a decoupled phase (a power shift): the engine speed jumps with
@@ -433,6 +702,8 @@ class HybridObserver:
         out.backlash_pos_rad = self.x[3]
         out.gear = self.gear
         out.resets = self.resets
+        out.backlash_half_rad_est = self._bl
+        out.ratio_error_est = self._eps
 
 
 class StaticEstimator:
@@ -454,6 +725,8 @@ class StaticEstimator:
         out.wheel_speed_rad_s = inp.wheel_speed_rad_s
         out.backlash_pos_rad = 0.0
         out.gear = inp.gear
+        out.backlash_half_rad_est = math.nan
+        out.ratio_error_est = math.nan
 
 
 def make_estimator(kind: str, table: GainTable, *, settle_periods: float = DEFAULT_SETTLE_PERIODS,

@@ -16,6 +16,7 @@ from cantools.database.can import Database
 from driveline_rt.can.codec import InputDecoder
 from driveline_rt.can.dbc import load_database
 from driveline_rt.can.mapping import CompiledMapping, compile_mapping
+from driveline_rt.onboard import learned_state
 from driveline_rt.onboard.gain_table import GainTable, check_table, load_table
 from driveline_rt.onboard.observer import (
     DEFAULT_SETTLE_PERIODS,
@@ -75,6 +76,22 @@ class EstimationPipeline:
     def can_filters(self) -> list[dict]:
         return self.decoder.can_filters()
 
+    def restore_learned(self, path: Path, vehicle_hash: str) -> bool:
+        """Start the observer from the state file's learned values (if they are this
+        vehicle file's); True if something was restored."""
+        if not isinstance(self.observer, HybridObserver):
+            return False
+        learned = learned_state.load_learned(path, vehicle_hash)
+        if learned is None:
+            return False
+        self.observer.restore(learned)
+        return True
+
+    def save_learned(self, path: Path, vehicle_hash: str) -> bool:
+        if not isinstance(self.observer, HybridObserver):
+            return False
+        return learned_state.save_learned(path, vehicle_hash, self.observer.learned())
+
 
 @dataclass
 class LoadedRuntime:
@@ -85,6 +102,12 @@ class LoadedRuntime:
     vehicle: VehicleParams
     table: GainTable
     mapping: CompiledMapping
+
+    @property
+    def state_path(self) -> Path | None:
+        """Where the learned values are kept (``files.state``, else ``$STATE_DIRECTORY``)."""
+        return learned_state.default_state_path(self.config.config.files.state,
+                                                Path(self.config.source))
 
     def pipeline(self, observer: str | None = None) -> EstimationPipeline:
         loop = self.config.config.loop

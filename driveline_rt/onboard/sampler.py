@@ -174,13 +174,9 @@ class Sampler:
         else:
             # AMTs have no converter and send 'not available': treat as locked unless required.
             locked = not required[TORQUE_CONVERTER_LOCKUP]
-        inputs.coupled = (
-            ok[DRIVELINE_ENGAGED]
-            and value[DRIVELINE_ENGAGED] == 1.0
-            and ok[SHIFT_IN_PROCESS]
-            and value[SHIFT_IN_PROCESS] == 0.0
-            and locked
-        )
+        engaged = ok[DRIVELINE_ENGAGED] and value[DRIVELINE_ENGAGED] == 1.0 and locked
+        inputs.engaged = engaged
+        inputs.coupled = engaged and ok[SHIFT_IN_PROCESS] and value[SHIFT_IN_PROCESS] == 0.0
         inputs.valid = invalid == 0
         inputs.invalid_inputs = invalid
 

@@ -37,7 +37,7 @@ from driveline_rt.can.address_claim import AddressClaimer, ClaimEvent, ClaimStat
 from driveline_rt.can.codec import OutputEncoder
 from driveline_rt.can.j1939 import passes_filters
 from driveline_rt.errors import BusUnavailable, ConfigError
-from driveline_rt.onboard import realtime
+from driveline_rt.onboard import learned_state, realtime
 from driveline_rt.onboard.pacing import RateKeeper
 from driveline_rt.onboard.pipeline import EstimationPipeline, LoadedRuntime
 from driveline_rt.onboard.sdnotify import SystemdNotifier, watchdog_interval_s
@@ -144,6 +144,15 @@ class Service:
                                        is_extended_id=True, data=bytes(8))
         self._msg_status2 = can.Message(arbitration_id=self.encoder.status2_id or 0,
                                         is_extended_id=True, data=bytes(8))
+        self._msg_est3 = None if self.encoder.est3_id is None else can.Message(
+            arbitration_id=self.encoder.est3_id, is_extended_id=True, data=bytes(8))
+        # learned values (backlash, speed ratio) survive a restart: onboard/learned_state.py
+        self._state_path = runtime.state_path
+        self._vehicle_hash = runtime.vehicle.content_hash()
+        self._state_every = max(1, round(learned_state.SAVE_INTERVAL_S / ticks))
+        if self._state_path is not None and self.pipeline.restore_learned(
+                self._state_path, self._vehicle_hash):
+            log.info("learned values restored from %s", self._state_path)
         wd = watchdog_interval_s()
         self._watchdog_every = max(1, round(wd / ticks)) if wd else 0
         self._overruns_at_ping = 0
@@ -169,11 +178,12 @@ class Service:
 
     @property
     def outputs(self) -> tuple[tuple[can.Message, int], ...]:
-        """Each output message (DRV_EST1, DRV_EST2, DRV_STATUS, and DRV_STATUS2 where the DBC
-        has it) with its period in ticks."""
+        """Each output message (DRV_EST1, DRV_EST2, DRV_STATUS, and DRV_EST3 / DRV_STATUS2 where
+        the DBC has them) with its period in ticks."""
+        est3 = (((self._msg_est3, self._est2_every),) if self._msg_est3 is not None else ())
         status2 = (((self._msg_status2, self._status_every),)
                    if self.encoder.status2_id is not None else ())
-        return ((self._msg_est1, self._est1_every), (self._msg_est2, self._est2_every),
+        return ((self._msg_est1, self._est1_every), (self._msg_est2, self._est2_every), *est3,
                 (self._msg_status, self._status_every), *status2)
 
     def frames_out_due(self, ticks: int) -> int:
@@ -234,6 +244,8 @@ class Service:
             if max_ticks is not None and counters.ticks - first >= max_ticks:
                 break
         self.notifier.stopping()
+        if self._state_path is not None:
+            self.pipeline.save_learned(self._state_path, self._vehicle_hash)
         self.log_counters()
         log.info("service stopped after %d ticks", counters.ticks - first)
         return 0
@@ -282,6 +294,12 @@ class Service:
             est2 = self._msg_est2
             est2.data = enc.encode_est2(out)
             self._send(est2, t)
+            if self._msg_est3 is not None:
+                est3 = self._msg_est3
+                est3.data = enc.encode_est3(out)
+                self._send(est3, t)
+        if self._state_path is not None and n % self._state_every == 0:
+            pipe.save_learned(self._state_path, self._vehicle_hash)
         if n % self._status_every == 0:
             status = self._msg_status
             status.data = enc.encode_status(
@@ -400,7 +418,8 @@ class Service:
 
     def _hold_outputs(self, n: int) -> None:
         """A tick whose outputs are not sent: count what it would have sent."""
-        held = (n % self._est1_every == 0) + (n % self._est2_every == 0)
+        held = (n % self._est1_every == 0) + (n % self._est2_every == 0) * (
+            1 + (self._msg_est3 is not None))
         self.counters.ticks_held += 1
         if n % self._status_every == 0:
             held += 1 + (self.encoder.status2_id is not None)

@@ -76,6 +76,7 @@ class KalmanDesign:
     gains: dict[str, np.ndarray]  # subset → (n_r × 2), columns of unmeasured outputs zero
     spectral_radius: float  # of (I − M C) A_d with both measurements every tick
     periodic_spectral_radius: float  # of the error propagation over one measurement hyperperiod
+    P_prior: np.ndarray  # converged a-priori covariance at the pattern's start (transient gains)
 
 
 def _gain(P: np.ndarray, C: np.ndarray, R: np.ndarray, rows: tuple[int, ...]) -> np.ndarray:
@@ -135,7 +136,34 @@ def periodic_kalman(Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray, R: np.ndarray
         gains.setdefault(name, _gain(P, C, R, rows))
     rho = float(np.max(np.abs(np.linalg.eigvals((np.eye(n) - M_full @ C) @ Ad))))
     rho_p = float(np.max(np.abs(np.linalg.eigvals(monodromy))))
-    return KalmanDesign(gains=gains, spectral_radius=rho, periodic_spectral_radius=rho_p)
+    return KalmanDesign(gains=gains, spectral_radius=rho, periodic_spectral_radius=rho_p,
+                        P_prior=P)
+
+
+def transient_gains(Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray, R: np.ndarray,
+                    pattern: list[tuple[int, ...]], P0: np.ndarray,
+                    n_ticks: int) -> list[dict[str, np.ndarray]]:
+    """The time-varying Kalman gains of the first ``n_ticks`` after a (re-)initialisation.
+
+    The Riccati recursion starts from the a-priori covariance ``P0`` (large where the initial
+    state is a guess) and runs along the nominal measurement ``pattern``; tick ``j`` gets, for
+    every measurement subset, the gain ``M_s = P_j C_sᵀ (C_s P_j C_sᵀ + R_s)⁻¹`` of its prior
+    ``P_j``, while ``P`` is updated with the subset the pattern has on that tick:
+
+    .. math:: P_{j+1} = A_d (I − M C) P_j (I − M C)ᵀ A_dᵀ + A_d M R Mᵀ A_dᵀ + Q_d
+    """
+    n = Ad.shape[0]
+    P = 0.5 * (P0 + P0.T)
+    out: list[dict[str, np.ndarray]] = []
+    for j in range(n_ticks):
+        out.append({name: _gain(P, C, R, rows) for name, rows in SUBSETS.items()})
+        rows = pattern[j % len(pattern)]
+        if rows:
+            K = _gain(P, C, R, rows)
+            IKC = np.eye(n) - K @ C
+            P = IKC @ P @ IKC.T + K @ R @ K.T
+        P = Ad @ P @ Ad.T + Qd
+    return out
 
 
 def pad_gain(K_reduced: np.ndarray, kept: tuple[int, ...], n_states: int) -> np.ndarray:

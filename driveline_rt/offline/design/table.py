@@ -22,6 +22,7 @@ from driveline_rt.offline.design.gains import (
     measurement_pattern,
     pad_gain,
     periodic_kalman,
+    transient_gains,
     van_loan_q,
     zoh,
 )
@@ -86,9 +87,29 @@ def _design_mode(p: tm.TwoMassParams, mode: str, params: VehicleParams,
     kd = periodic_kalman(Ad_r, red.C, Qd, R, pattern)
     Ad, Bd = zoh(A, B, settings.period_s)
     gains = {name: pad_gain(kd.gains[name], red.kept, tm.N_STATES) for name in SUBSETS}
+    transient: tuple = ()
+    if mode == "contact":
+        P0 = kd.P_prior + np.diag([initial_variance(p, params)[i] for i in red.kept])
+        n_ticks = round(settings.transient_s / settings.period_s)
+        transient = tuple(
+            {name: pad_gain(k, red.kept, tm.N_STATES) for name, k in step.items()}
+            for step in transient_gains(Ad_r, red.C, Qd, R, pattern, P0, n_ticks))
     return ModeTable(Ad=Ad, Bd=Bd, C=C, D=D, gains=gains, observable_states=observable_states(A, C),
                      spectral_radius=kd.spectral_radius,
-                     periodic_spectral_radius=kd.periodic_spectral_radius)
+                     periodic_spectral_radius=kd.periodic_spectral_radius, transient=transient)
+
+
+def initial_variance(p: tm.TwoMassParams, params: VehicleParams) -> np.ndarray:
+    """How far the state the observer starts from after a gear engages may be off (variance,
+    per state), added to the steady-state covariance to start the transient gains.
+
+    The start is the measured speeds and the quasi-static twist of ``u·i``; a gear engages with
+    the first driveline mode ringing, up to ~70 % of the reference torque × i away from ``u·i``
+    (measured on the 1→6 upshift), so the twist is given half the reference torque's twist as
+    its standard deviation; the speeds a few measurement noises; the slope is kept and known.
+    """
+    twist = 0.5 * params.engine.reference_torque_nm * p.i_total / p.k_drivel
+    return np.array([0.5**2, 0.1**2, twist**2, 0.0, 0.0, 0.0])
 
 
 def design_table(params: VehicleParams, settings: DesignSettings | None = None,
@@ -139,7 +160,8 @@ def _mode_to_json(m: ModeTable) -> dict:
             "gains": {k: _mat(v) for k, v in m.gains.items()},
             "observable_states": m.observable_states,
             "spectral_radius": _r(m.spectral_radius),
-            "periodic_spectral_radius": _r(m.periodic_spectral_radius)}
+            "periodic_spectral_radius": _r(m.periodic_spectral_radius),
+            "transient": [{k: _mat(v) for k, v in step.items()} for step in m.transient]}
 
 
 def table_to_json(t: GainTable) -> dict:

@@ -103,6 +103,7 @@ def derive_two_mass(params: VehicleParams, gear: int) -> TwoMassParams:
         slope_gain=m_g * r_w,
         alpha=params.backlash.half_rad + 0.5 * clutch_soft_zone_rad(params) / (i_tr * i_d),
         rim_share=k_drivel / params.stiffness_nm_rad.tyres,
+        backlash_half_rad=params.backlash.half_rad,
     )
 
 
