@@ -52,8 +52,11 @@ RATIO_STEADY_SHARE = 0.1
 RATIO_STEADY_TIME_S = 0.5
 #: ... and while the estimated twist rate is below this share of the wheel speed.
 RATIO_RINGING_SHARE = 0.02
-#: Minimum engine torque (N m) for learning the ratio: near zero torque the truth may be rolling
-#: in the backlash, and its drift there is no ratio error.
+#: Minimum shaft torque estimate, as engine torque (N m) times the gear's ratio, for learning the
+#: ratio: near zero torque the truth may rattle through its backlash while the model holds
+#: contact, and its mismatch there is no ratio error (an engine torque gate let a gear-2 case
+#: whose losses ate most of its 370 N m learn +0.4 % from it, and its torque estimate went
+#: 1.3 kN m high).
 RATIO_MIN_ENGINE_TORQUE_NM = 200.0
 #: Longest time, in ticks, one wheel-speed update stands for in the ratio estimate.
 RATIO_MAX_GAP_TICKS = 20
@@ -543,7 +546,7 @@ class HybridObserver:
             if (self._eps_a and w_new and self._contact_run > RATIO_CONTACT_TICKS
                     and self._steady_run > g.ratio_wait
                     and not self._settle and inp.coupled and ww > RATIO_MIN_WHEEL_RAD_S
-                    and abs(u) > RATIO_MIN_ENGINE_TORQUE_NM):
+                    and abs(torque) > RATIO_MIN_ENGINE_TORQUE_NM * i_tot):
                 lag = (x1 - self._x1_prev) * self._e_delay_ticks
                 d = (we / i_tot + lag - ww) / ww
                 # Steady only: a ringing driveline (the estimate twisting faster than 2 % of
