@@ -1,0 +1,98 @@
+"""Error budget of a campaign: the same cases again without some of the truth's differences.
+
+Takes the scenarios ``driveline-rt campaign`` wrote and runs them twice more on a dask
+LocalCluster: without the EEC1 torque errors (``[sensors] torque_bias_pct`` and
+``torque_scale_pct`` set to 0), and without them and with the vehicle file's mass. What the
+figures lose in each step is what that difference costs the observer; what is left is its
+own error on trucks whose backlash, stiffness, rolling radius and tyre slip still differ from
+the file. Prints the ``summarise`` figures of each as JSON (``--json``) or a table.
+
+    driveline-rt campaign --n 200 --seed 2026 --out /tmp/c200 --duration 12
+    python benchmarks/campaign_budget.py /tmp/c200            # writes /tmp/c200/budget/*
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import tomli_w
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from driveline_rt.analysis.campaign import (  # noqa: E402
+    _error_rows,
+    run_case,
+    summarise,
+    write_results,
+)
+from driveline_rt.analysis.executor import open_client, run_tasks  # noqa: E402
+from driveline_rt.params import load_vehicle  # noqa: E402
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+KEYS = ("hybrid_rms_pct_p50", "hybrid_rms_pct_p90", "hybrid_rms_pct_p95", "hybrid_rms_pct_max",
+        "linear_rms_pct_p95", "backlash_ratio_p90", "coverage_p05", "slope_rms_pct_grade_p95")
+
+
+def variant(doc: dict, name: str, file_mass_kg: float) -> dict:
+    doc = json.loads(json.dumps(doc))  # a deep copy of plain TOML data
+    doc.setdefault("sensors", {}).update(torque_bias_pct=0.0, torque_scale_pct=0.0)
+    if name == "no_eec1_error_file_mass":
+        doc["mass_kg"] = file_mass_kg
+    return doc
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("campaign", type=Path, help="an --out directory of driveline-rt campaign")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    scenarios = sorted((args.campaign / "scenarios").glob("*.toml"))
+    if not scenarios:
+        print(f"{args.campaign}: no scenarios/*.toml (not a campaign directory)", file=sys.stderr)
+        return 2
+    with open(args.campaign / "results.csv", newline="", encoding="utf-8") as fh:
+        base = [dict(r) for r in csv.DictReader(fh)]
+    for r in base:  # the CSV's numbers as numbers (an empty cell: none), for summarise
+        for k, v in r.items():
+            if k not in ("case", "scenario", "manoeuvre", "wheel_speed_source", "estimator",
+                         "error"):
+                r[k] = float(v) if v != "" else None
+    out = {"as_drawn": summarise(base)}
+    with open_client(None, args.workers) as client:
+        for name in ("no_eec1_error", "no_eec1_error_file_mass"):
+            d = args.campaign / "budget" / name / "scenarios"
+            d.mkdir(parents=True, exist_ok=True)
+            items = []
+            for p in scenarios:
+                doc = tomllib.loads(p.read_text(encoding="utf-8"))
+                mass = load_vehicle(ROOT / doc["vehicle"]).vehicle.mass_kg
+                q = d / p.name
+                q.write_text(tomli_w.dumps(variant(doc, name, mass)), encoding="utf-8")
+                items.append(str(q.resolve()))
+            done = run_tasks(client, run_case, items, error_row=_error_rows)
+            rows = [r for case in done for r in case["rows"]]
+            write_results(rows, d.parent / "results.csv")
+            out[name] = summarise(rows)
+    if args.json:
+        print(json.dumps({k: {kk: v[kk] for kk in ("n", "failed", *KEYS)} for k, v in out.items()},
+                         indent=1))
+        return 0
+    print("| figure | " + " | ".join(out) + " |")
+    print("| --- |" + " ---: |" * len(out))
+    for k in KEYS:
+        print(f"| {k} | " + " | ".join(f"{v[k]:.3g}" for v in out.values()) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
