@@ -11,6 +11,7 @@ import pytest
 
 from driveline_rt.offline.design.table import design_table
 from driveline_rt.offline.model import two_mass as tm
+from driveline_rt.onboard.gain_table import DesignSettings
 from driveline_rt.onboard.observer import (
     HybridObserver,
     StaticEstimator,
@@ -244,6 +245,70 @@ def test_a_speed_ratio_error_is_learned_and_does_not_become_a_torque_bias():
     # trusts the vehicle file
     assert abs(out_ref.shaft_torque_nm - quasi_static) > 1000.0
     assert out.shaft_torque_nm == pytest.approx(quasi_static, abs=300.0)
+
+
+def test_each_gear_keeps_its_own_ratio_error_and_a_new_gear_starts_from_the_last():
+    obs = HybridObserver(TABLE)
+    _steady_drive(obs, 2000, gear=8, ratio_error=0.005)
+    assert obs.ratio_error_est == pytest.approx(0.005, abs=0.0005)
+    # gear 9 not driven yet: it starts from gear 8's value (a radius error is every gear's)
+    # and learns its own
+    inp, out = coupled_inputs(9, ww=20.0, torque_nm=900.0), ObserverOutputs()
+    obs.step(inp, out)
+    assert obs.ratio_error_est == pytest.approx(0.005, abs=0.0005)
+    _steady_drive(obs, 3000, gear=9, ratio_error=0.012)
+    assert obs.ratio_error_est == pytest.approx(0.012, abs=0.001)
+    _steady_drive(obs, 1, gear=8, ratio_error=0.005)  # back in gear 8: its own value again
+    assert obs.ratio_error_est == pytest.approx(0.005, abs=0.0005)
+    by_gear = obs.learned()["ratio_error_by_gear"]
+    assert by_gear[8] == pytest.approx(0.012, abs=0.001) and by_gear[0] is None
+
+
+def test_no_ratio_is_learned_from_a_mismatch_near_zero_shaft_torque():
+    """Near zero shaft torque the truth may rattle through its backlash while the model holds
+    contact; its speed mismatch then is no ratio error (a campaign case in gear 2 learned
+    +0.4 % from it with an engine-torque gate, whose losses ate most of its 370 N m)."""
+    obs = HybridObserver(TABLE)
+    p = TABLE.gear(2).two_mass
+    idle_push = p.b_total * 6.0 * p.i_total + 50.0  # the engine's own losses, and a little
+    _steady_drive(obs, 2000, gear=2, ww=6.0, torque_nm=idle_push, ratio_error=0.01)
+    assert obs.ratio_error_est == 0.0
+    obs2 = HybridObserver(TABLE)
+    _steady_drive(obs2, 2000, gear=2, ww=6.0, torque_nm=idle_push + 800.0, ratio_error=0.01)
+    assert obs2.ratio_error_est == pytest.approx(0.01, abs=0.001)
+
+
+def test_settling_counts_again_from_the_end_of_a_shift():
+    """An automatic engages long before ETC1 ends its shift, the driveline still ringing:
+    ``settle_periods`` then runs from the end of the shift, not from the engagement."""
+    obs, inp, out = started(gear=4, ww=12.0, torque_nm=800.0, settle_periods=1.0)
+    inp.coupled = False
+    obs.step(inp, out)
+    up = coupled_inputs(5, ww=12.0, torque_nm=800.0)
+    up.coupled, up.engaged = False, True
+    settle_ticks = round(1.0 / (first_mode_hz(TABLE.gear(5)) * TABLE.period_s))
+    for _ in range(settle_ticks + 10):  # longer than the settling from the engagement
+        obs.step(up, out)
+    up.coupled = True
+    for _ in range(settle_ticks):
+        obs.step(up, out)
+        assert not out.valid
+    obs.step(up, out)
+    assert out.valid and math.isfinite(out.shaft_torque_nm)
+
+
+def test_backlash_is_learned_only_where_the_wheel_speed_resolves_the_first_mode():
+    """From reversals, in the half period of the first mode after a re-contact: with 100 ms
+    wheel speeds the fast gears' half period holds fewer than three (the recorded truck's
+    ringing passed for reversals there and ran the estimate to its bound)."""
+    fast = HybridObserver(TABLE)
+    assert all(g.learn_resolved for g in fast._gears)  # 20 ms HRW
+    slow_table = design_table(V, DesignSettings(period_s=0.01, wheel_speed_period_s=0.1),
+                              created="2026-01-01T00:00:00Z")
+    slow = HybridObserver(slow_table)
+    resolved = [g.learn_resolved for g in slow._gears]
+    assert resolved[0] and not resolved[-1]
+    assert resolved == sorted(resolved, reverse=True)  # the first mode is faster in high gears
 
 
 def test_learned_values_restore_within_their_bounds():
