@@ -47,7 +47,6 @@ from driveline_rt.service_config import load_service_config  # noqa: E402
 REAL_TRUCK_LOG = ROOT.parent / "shared" / "data" / "real-truck" / "normal-drive.log"
 REAL_TRUCK_SERVICE = ROOT / "config" / "service_real_truck.toml"
 SERVICE = {"HRW": ROOT / "config" / "service.toml", "EBC2": ROOT / "config" / "service_ebc2.toml"}
-COVERAGE_AFTER_S = 0.3
 
 
 @dataclass(frozen=True)
@@ -110,26 +109,6 @@ CASES = (
 )
 
 
-def coverage(est: dict[str, np.ndarray], truth: dict[str, np.ndarray],
-             after_s: float = COVERAGE_AFTER_S) -> float:
-    """Share of the ticks where the truth is engaged and in contact, from ``after_s`` after each
-    engagement, on which a valid torque was published."""
-    tt = truth["t_s"]
-    engaged = truth["driveline_engaged"].astype(bool) & (truth["gear"] > 0)
-    start = np.flatnonzero(np.diff(engaged.astype(int), prepend=0) == 1)
-    since = np.full(tt.shape, -np.inf)
-    for s in start:
-        since[s:] = tt[s:] - tt[s]
-    ok = engaged & (since >= after_s) & ~truth["in_backlash"].astype(bool)
-    te = est["t_s"]
-    idx = np.clip(np.searchsorted(tt, te), 0, len(tt) - 1)
-    want = ok[idx] & (te >= 2.0)
-    if not want.any():
-        return math.nan
-    got = est["valid"].astype(bool) & np.isfinite(est["shaft_torque_nm"])
-    return float(np.mean(got[want]))
-
-
 def run_case(case: Case, source: str = "HRW", workdir: Path | None = None) -> dict:
     workdir = workdir or Path(tempfile.mkdtemp(prefix="robustness-"))
     path = workdir / f"{case.name}.toml"
@@ -158,7 +137,7 @@ def run_case(case: Case, source: str = "HRW", workdir: Path | None = None) -> di
         est = {h: np.asarray(c, dtype=float) for h, c in zip(EST_HEADER, cols, strict=True)}
         f = evaluate(est, truth)
         out[kind] = f
-        out[f"{kind}_coverage"] = coverage(est, truth)
+        out[f"{kind}_coverage"] = f["coverage"]  # offline/evaluate.py
         if kind == "hybrid":
             for k in ("backlash_half_rad_est", "ratio_error_est"):
                 out[k] = float(est[k][-1]) if k in est else math.nan
