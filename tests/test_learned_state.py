@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import uuid
 from pathlib import Path
 
+import can
 import cantools
 import pytest
 
@@ -12,6 +14,7 @@ from driveline_rt.can.codec import OutputEncoder
 from driveline_rt.can.dbc import load_database
 from driveline_rt.onboard import learned_state
 from driveline_rt.onboard.pipeline import load_runtime
+from driveline_rt.onboard.service import Service
 from driveline_rt.service_config import load_service_config
 from driveline_rt.signals import ObserverOutputs
 
@@ -94,3 +97,28 @@ def test_drv_est3_carries_the_learned_values_as_cantools_decodes_them():
     out.ratio_error_est = float("nan")  # the static estimator learns nothing: not available
     raw = int.from_bytes(enc.encode_est3(out), "little")
     assert (raw >> 16) & 0xFFFF == 0xFFFF
+
+
+def test_the_service_keeps_what_it_learned_in_systemds_state_directory(tmp_path, monkeypatch):
+    """StateDirectory= gives the unit $STATE_DIRECTORY: the service writes its learned values
+    there while it runs (every SAVE_INTERVAL_S, from a thread) and at stop, and the next start
+    begins from them."""
+    monkeypatch.setenv("STATE_DIRECTORY", str(tmp_path))
+    monkeypatch.setattr(learned_state, "SAVE_INTERVAL_S", 0.05)  # every 5 ticks
+    rt = load_runtime(load_service_config(ROOT / "config" / "service.toml"))
+    channel = f"test-{uuid.uuid4().hex[:8]}"
+    with can.Bus(interface="virtual", channel=channel) as bus:
+        first = Service(rt, bus)
+        first.pipeline.observer.restore(LEARNED)  # as if learned on the road
+        writes = []
+        real_save = learned_state.save_learned
+        monkeypatch.setattr(learned_state, "save_learned",
+                            lambda *a: writes.append(a[2]) or real_save(*a))
+        assert first.run(max_ticks=60) == 0  # outputs (and saves) begin after the claim
+    assert len(writes) >= 3  # while running, and at stop
+    saved = json.loads((tmp_path / "learned.json").read_text(encoding="utf-8"))
+    assert saved["vehicle_hash"] == rt.vehicle.content_hash()
+    with can.Bus(interface="virtual", channel=channel) as bus:
+        second = Service(rt, bus)
+    assert second.pipeline.observer.backlash_half_rad_est == pytest.approx(0.05)
+    assert second.pipeline.observer.ratio_error_est == pytest.approx(0.007)

@@ -87,10 +87,13 @@ class EstimationPipeline:
         self.observer.restore(learned)
         return True
 
+    def learned(self) -> dict | None:
+        """What the observer learned (None for the baselines, which learn nothing)."""
+        return self.observer.learned() if isinstance(self.observer, HybridObserver) else None
+
     def save_learned(self, path: Path, vehicle_hash: str) -> bool:
-        if not isinstance(self.observer, HybridObserver):
-            return False
-        return learned_state.save_learned(path, vehicle_hash, self.observer.learned())
+        learned = self.learned()
+        return learned is not None and learned_state.save_learned(path, vehicle_hash, learned)
 
 
 @dataclass

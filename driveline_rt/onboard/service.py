@@ -150,6 +150,7 @@ class Service:
         self._state_path = runtime.state_path
         self._vehicle_hash = runtime.vehicle.content_hash()
         self._state_every = max(1, round(learned_state.SAVE_INTERVAL_S / ticks))
+        self._state_writer: threading.Thread | None = None
         if self._state_path is not None and self.pipeline.restore_learned(
                 self._state_path, self._vehicle_hash):
             log.info("learned values restored from %s", self._state_path)
@@ -245,6 +246,8 @@ class Service:
                 break
         self.notifier.stopping()
         if self._state_path is not None:
+            if self._state_writer is not None:
+                self._state_writer.join()
             self.pipeline.save_learned(self._state_path, self._vehicle_hash)
         self.log_counters()
         log.info("service stopped after %d ticks", counters.ticks - first)
@@ -299,7 +302,7 @@ class Service:
                 est3.data = enc.encode_est3(out)
                 self._send(est3, t)
         if self._state_path is not None and n % self._state_every == 0:
-            pipe.save_learned(self._state_path, self._vehicle_hash)
+            self._save_learned_in_background()
         if n % self._status_every == 0:
             status = self._msg_status
             status.data = enc.encode_status(
@@ -310,6 +313,20 @@ class Service:
             self._send(status, t)
             if enc.status2_id is not None:
                 self._send_status2(t)
+
+    def _save_learned_in_background(self) -> None:
+        """The learned values of this tick, written (temporary file, fsync, rename) by a thread:
+        an fsync on a gateway's flash can take longer than a tick. If the last write is still
+        going, this interval's is skipped; the stop writes the last values anyway."""
+        if self._state_writer is not None and self._state_writer.is_alive():
+            return
+        learned = self.pipeline.learned()
+        if learned is None:
+            return
+        self._state_writer = threading.Thread(
+            target=learned_state.save_learned, name="learned-state", daemon=True,
+            args=(self._state_path, self._vehicle_hash, learned))
+        self._state_writer.start()
 
     def _wait_for_deadline(self, keeper: RateKeeper) -> None:
         fd = self._fd
