@@ -8,6 +8,7 @@ loop period or gear count is refused. Only numpy here: the truck never loads the
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 from collections.abc import Iterator
@@ -209,12 +210,20 @@ def non_finite_fields(t: GainTable) -> Iterator[str]:
 
 def load_table(path: str | Path) -> GainTable:
     p = Path(path)
+    # The parse makes some 40,000 lists and floats (the transient gains of every gear); with
+    # the collector on, they set off full collections over every object the imported
+    # libraries made: 90 ms of the service's start-up, against 6 ms without.
+    collecting = gc.isenabled()
+    gc.disable()
     try:
         data = json.loads(p.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read gain table: {exc.strerror or exc}") from exc
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{p}: not valid JSON: {exc}") from exc
+    finally:
+        if collecting:
+            gc.enable()
     return table_from_json(data, str(p))
 
 

@@ -362,11 +362,12 @@ class HybridObserver:
             self._need_init = True
             self._publish_invalid(out, _INVALID)
             return
-        us = self._u_slow
-        us += self._u_slow_a * (u - us) if _isfinite(us) else u - us
-        self._u_slow = us
-        self._steady_run = (self._steady_run + 1
-                            if abs(u - us) < RATIO_STEADY_SHARE * abs(us) else 0)
+        if self._eps_a:  # only what learns the ratio needs the steadiness of u
+            us = self._u_slow = self._u_slow + self._u_slow_a * (u - self._u_slow)
+            lim = RATIO_STEADY_SHARE * us
+            du = u - us
+            self._steady_run = (self._steady_run + 1 if -lim < du < lim or lim < du < -lim
+                                else 0)
         gear = inp.gear
         if gear != self._eps_gear and gear > 0:
             self._select_ratio_gear(gear)
@@ -463,7 +464,8 @@ class HybridObserver:
         e_new = inp.engine_speed_new
         w_new = inp.wheel_speed_new
         w_gap = self._w_gap + 1
-        self._w_gap = 0 if w_new else min(w_gap, RATIO_MAX_GAP_TICKS)
+        self._w_gap = (0 if w_new else w_gap if w_gap < RATIO_MAX_GAP_TICKS
+                       else RATIO_MAX_GAP_TICKS)
         if e_new or w_new:
             c = co.C
             d = co.D
@@ -543,7 +545,7 @@ class HybridObserver:
             # wheel side is taken out with the wheel side's estimated acceleration.
             # From power-on the estimate is a running mean (gain 1/n), so a first value is
             # there within seconds; then an exponential mean over ``ratio_time_s``.
-            if (self._eps_a and w_new and self._contact_run > RATIO_CONTACT_TICKS
+            if (w_new and self._eps_a and self._contact_run > RATIO_CONTACT_TICKS
                     and self._steady_run > g.ratio_wait
                     and not self._settle and inp.coupled and ww > RATIO_MIN_WHEEL_RAD_S
                     and abs(torque) > RATIO_MIN_ENGINE_TORQUE_NM * i_tot):
