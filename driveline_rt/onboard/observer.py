@@ -60,8 +60,6 @@ RATIO_RINGING_SHARE = 0.02
 RATIO_MIN_ENGINE_TORQUE_NM = 200.0
 #: Longest time, in ticks, one wheel-speed update stands for in the ratio estimate.
 RATIO_MAX_GAP_TICKS = 20
-#: Ticks between two wheel speeds the ratio estimate takes (each weighted by the ticks since).
-RATIO_LEARN_TICKS = 5
 #: Share of a re-contact's measured contact-point error taken into the backlash estimate.
 BACKLASH_LEARN_RATE = 0.5
 #: The backlash estimate stays within these multiples of the vehicle file's.
@@ -466,10 +464,8 @@ class HybridObserver:
         e_new = inp.engine_speed_new
         w_new = inp.wheel_speed_new
         w_gap = self._w_gap + 1
-        self._w_gap = w_gap if w_gap < RATIO_MAX_GAP_TICKS else RATIO_MAX_GAP_TICKS
-        # the ratio takes a wheel speed once RATIO_LEARN_TICKS have passed since the last it
-        # took (every 3rd of HRW's, each of EBC2's): the learning is a third of the step's cost
-        w_take = w_new and w_gap >= RATIO_LEARN_TICKS
+        self._w_gap = (0 if w_new else w_gap if w_gap < RATIO_MAX_GAP_TICKS
+                       else RATIO_MAX_GAP_TICKS)
         if e_new or w_new:
             c = co.C
             d = co.D
@@ -549,7 +545,7 @@ class HybridObserver:
             # wheel side is taken out with the wheel side's estimated acceleration.
             # From power-on the estimate is a running mean (gain 1/n), so a first value is
             # there within seconds; then an exponential mean over ``ratio_time_s``.
-            if (w_take and self._eps_a and self._contact_run > RATIO_CONTACT_TICKS
+            if (w_new and self._eps_a and self._contact_run > RATIO_CONTACT_TICKS
                     and self._steady_run > g.ratio_wait
                     and not self._settle and inp.coupled and ww > RATIO_MIN_WHEEL_RAD_S
                     and abs(torque) > RATIO_MIN_ENGINE_TORQUE_NM * i_tot):
@@ -570,11 +566,10 @@ class HybridObserver:
                     self._eps = eps
                     self._inv_ratio = 1.0 / (1.0 + eps)
             self._x1_prev = x1
+            if w_new:
+                self._torque_at_w = torque
         else:
             torque = 0.0
-        if w_take:
-            self._w_gap = 0
-            self._torque_at_w = torque
         if not (_isfinite(torque) and _isfinite(x4)):
             x[:] = (x0, x1, x2, x3, x4, x5)
             self._need_init = True
