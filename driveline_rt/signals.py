@@ -85,3 +85,4 @@ class ObserverOutputs:
     resets: int = 0  # divergence resets since start
     backlash_half_rad_est: float = math.nan  # learned lumped backlash half-size (wear), rad
     ratio_error_est: float = math.nan  # learned speed-ratio error: ω_w / (ω_e / i) − 1
+    torque_offset_nm_est: float = math.nan  # learned EEC1 torque offset (claimed − true), N m

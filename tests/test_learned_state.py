@@ -19,7 +19,7 @@ from driveline_rt.service_config import load_service_config
 from driveline_rt.signals import ObserverOutputs
 
 ROOT = Path(__file__).resolve().parents[1]
-LEARNED = {"backlash_half_rad_est": 0.05, "ratio_error_est": 0.007}
+LEARNED = {"backlash_half_rad_est": 0.05, "ratio_error_est": 0.007, "torque_offset_nm_est": 22.5}
 
 
 def test_state_file_round_trip_is_atomic_and_leaves_no_temporary(tmp_path):
@@ -86,7 +86,8 @@ def test_a_restarted_pipeline_starts_from_what_the_last_one_learned(tmp_path):
 def test_drv_est3_carries_the_learned_values_as_cantools_decodes_them():
     db = load_database()
     enc = OutputEncoder(db, 0x2A)
-    out = ObserverOutputs(backlash_half_rad_est=0.0471, ratio_error_est=-0.0123)
+    out = ObserverOutputs(backlash_half_rad_est=0.0471, ratio_error_est=-0.0123,
+                          torque_offset_nm_est=-41.37)
     data = enc.encode_est3(out)
     msg = cantools.database.load_file(str(ROOT / "dbc" / "driveline_rt.dbc")) \
         .get_message_by_name("DRV_EST3")
@@ -94,6 +95,7 @@ def test_drv_est3_carries_the_learned_values_as_cantools_decodes_them():
     dec = msg.decode(bytes(data))
     assert dec["EstBacklashHalf"] == pytest.approx(0.0471, abs=1e-5)
     assert dec["EstRatioError"] == pytest.approx(-0.0123, abs=2e-6)
+    assert dec["EstTorqueOffset"] == pytest.approx(-41.37, abs=0.005)
     out.ratio_error_est = float("nan")  # the static estimator learns nothing: not available
     raw = int.from_bytes(enc.encode_est3(out), "little")
     assert (raw >> 16) & 0xFFFF == 0xFFFF

@@ -11,6 +11,7 @@ import pytest
 
 from driveline_rt.offline.design.table import design_table
 from driveline_rt.offline.model import two_mass as tm
+from driveline_rt.onboard import observer as observer_mod
 from driveline_rt.onboard.gain_table import DesignSettings
 from driveline_rt.onboard.observer import (
     HybridObserver,
@@ -317,10 +318,12 @@ def test_learned_values_restore_within_their_bounds():
     obs.restore({"backlash_half_rad_est": 10.0, "ratio_error_est": -0.2})
     assert obs.backlash_half_rad_est == pytest.approx(3.0 * bl)
     assert obs.ratio_error_est == pytest.approx(-0.05)
-    obs.restore({"backlash_half_rad_est": 0.5 * bl, "ratio_error_est": 0.004})
+    obs.restore({"backlash_half_rad_est": 0.5 * bl, "ratio_error_est": 0.004,
+                 "torque_offset_nm_est": -35.0})
     assert obs.learned() == {"backlash_half_rad_est": pytest.approx(0.5 * bl),
                              "ratio_error_est": pytest.approx(0.004),
-                             "ratio_error_by_gear": [None] * TABLE.n_gears}
+                             "ratio_error_by_gear": [None] * TABLE.n_gears,
+                             "torque_offset_nm_est": pytest.approx(-35.0)}
     g = TABLE.gear(8).two_mass
     assert obs._gears[7].alpha == pytest.approx(g.alpha - bl + 0.5 * bl)
     # per gear: a gear's own value comes back when it is engaged again, bounded too
@@ -394,8 +397,11 @@ def test_make_estimator_names():
 
 # -- accuracy on the observer's own (two-mass, backlash) model ---------------------------------
 
-def _two_mass_truth_run(kind: str, gear: int = 4, seed: int = 1):
-    """Integrate the continuous two-mass backlash model finely and observe it at 10 ms."""
+def _two_mass_truth_run(kind: str, gear: int = 4, seed: int = 1, offset_nm: float = 0.0,
+                        obs=None):
+    """Integrate the continuous two-mass backlash model finely and observe it at 10 ms (with
+    ``obs``, else a new estimator of ``kind``); the engine torque signal claims ``offset_nm``
+    more than the engine gives."""
     p = tm.derive_two_mass(V, gear)
     kc = p.k_drivel / p.c_drivel
     dt, T, sub = 1e-4, 10.0, 100
@@ -409,13 +415,13 @@ def _two_mass_truth_run(kind: str, gear: int = 4, seed: int = 1):
 
     ww0 = 30 / 3.6 / V.vehicle.wheel_radius_m
     x = [ww0 * p.i_total, ww0, p.alpha + 300 * p.i_total / p.k_drivel, p.alpha]
-    obs = make_estimator(kind, TABLE)
+    obs = make_estimator(kind, TABLE) if obs is None else obs
     inp = coupled_inputs(gear)
     out = ObserverOutputs()
     rng = np.random.default_rng(seed)
     truth, est, in_bl = [], [], []
     for k in range(int(T / 0.01)):
-        inp.engine_torque_nm = u_of(k * 0.01)
+        inp.engine_torque_nm = u_of(k * 0.01) + offset_nm
         inp.engine_speed_rad_s = x[0] + rng.normal(0, 0.05)
         inp.wheel_speed_new = k % 2 == 0
         h = x[0] / p.i_total - x[1] + kc * (x[2] - x[3])
@@ -437,6 +443,8 @@ def _two_mass_truth_run(kind: str, gear: int = 4, seed: int = 1):
             x[1] += dt * (ts + res) / p.j_wheel_side
             x[2] += dt * (x[0] / p.i_total - x[1])
             x[3] = min(max(x[3] + dt * tbd, -p.alpha), p.alpha)
+    if isinstance(obs, HybridObserver):
+        assert out.torque_offset_nm_est == obs.torque_offset_nm_est
     return np.array(truth), np.array(est), np.array(in_bl)
 
 
@@ -453,6 +461,50 @@ def test_hybrid_tracks_its_own_model_through_the_backlash_better_than_linear():
     err_h = np.max(np.abs(est[window] - truth[window]))
     err_l = np.max(np.abs(est_lin[window] - truth[window]))
     assert err_h < 0.5 * err_l
+
+
+def test_an_engine_torque_offset_is_learned_in_the_backlash_and_taken_out(monkeypatch):
+    obs = HybridObserver(TABLE)
+    assert obs.torque_offset_nm_est == 0.0
+    truth, est, _ = _two_mass_truth_run("hybrid", offset_nm=60.0, obs=obs)
+    _, est_clean, _ = _two_mass_truth_run("hybrid")
+    monkeypatch.setattr(observer_mod, "BIAS_MIN_BACKLASH_TICKS", 1 << 30)  # never learned
+    _, est_unlearned, _ = _two_mass_truth_run("hybrid", offset_nm=60.0)
+    # learned only on the backlash stays that end at a stop, less their first and last ticks:
+    # most of it within 10 s of a driveline that rattles through its backlash
+    assert 30.0 < obs.torque_offset_nm_est < 72.0
+
+    def rms(e):  # from 3 s on: after a few crossings of the backlash
+        return float(np.sqrt(np.mean((e[300:] - truth[300:]) ** 2)))
+
+    # unlearned, the 60 N m are 60 i at the wheels in contact
+    assert rms(est_unlearned) > 1.5 * rms(est_clean)
+    assert rms(est) < rms(est_clean) + 0.67 * (rms(est_unlearned) - rms(est_clean))
+
+
+def test_the_torque_offset_is_learned_only_in_backlash_mode_and_never_by_the_baselines():
+    obs = HybridObserver(TABLE)
+    _steady_drive(obs, 2000, torque_nm=960.0)  # contact: an offset and a slope look alike
+    assert obs.torque_offset_nm_est == 0.0
+    lin = HybridObserver(TABLE, hybrid=False)
+    _two_mass_truth_run("linear", offset_nm=60.0, obs=lin)
+    assert lin.torque_offset_nm_est == 0.0
+    obs.restore({"torque_offset_nm_est": 1e6})
+    assert obs.torque_offset_nm_est == observer_mod.BIAS_MAX_NM
+    lin.restore({"torque_offset_nm_est": 50.0})
+    assert lin.torque_offset_nm_est == 0.0
+
+
+def test_a_backlash_stay_that_never_ends_at_a_stop_teaches_no_torque_offset():
+    """The model mid-gap while the measured speeds move together (the truth on a stop, its
+    shaft torque in the engine innovation): nothing is learned until a stop is reached."""
+    obs, inp, out = started(gear=4, torque_nm=600.0)
+    for _ in range(300):
+        obs.x[3] = 0.0  # held mid-gap: the stay never ends
+        obs.x[2] = 0.0
+        obs.step(inp, out)
+        assert out.mode == Mode.BACKLASH
+    assert obs.torque_offset_nm_est == 0.0
 
 
 def test_a_table_whose_slope_is_driven_by_other_states_is_refused():

@@ -534,13 +534,15 @@ class OutputEncoder:
         return p.pack(r)
 
     def encode_est3(self, out: ObserverOutputs) -> bytearray | None:
-        """The learned backlash half-size and speed-ratio error; None without DRV_EST3."""
+        """The learned backlash half-size, speed-ratio error and EEC1 torque offset; None
+        without DRV_EST3."""
         p = self._est3
         if p is None:
             return None
         r = self._raws3
         r["EstBacklashHalf"] = p.raw("EstBacklashHalf", out.backlash_half_rad_est)
         r["EstRatioError"] = p.raw("EstRatioError", out.ratio_error_est)
+        r["EstTorqueOffset"] = p.raw("EstTorqueOffset", out.torque_offset_nm_est)
         r["AliveCounter"] = p.next_alive()
         return p.pack(r)
 

@@ -24,6 +24,7 @@ Per tick, in filter form (see ``design.gains``):
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from driveline_rt.onboard.gain_table import GainTable, GearTable, two_mass_frequency_hz
 from driveline_rt.signals import Mode, ObserverInputs, ObserverOutputs
@@ -64,6 +65,20 @@ RATIO_MAX_GAP_TICKS = 20
 BACKLASH_LEARN_RATE = 0.5
 #: The backlash estimate stays within these multiples of the vehicle file's.
 BACKLASH_BOUNDS = (0.3, 3.0)
+#: Time constant (s spent in backlash mode) of the EEC1 torque offset estimate.
+BIAS_TIME_S = 0.5
+#: Ticks in backlash mode before the offset is learned (the switch's own transient first).
+BIAS_MIN_BACKLASH_TICKS = 5
+#: Periods of the first mode after a (re)start before the offset is learned.
+BIAS_WAIT_PERIODS = 1.0
+#: A backlash stay whose mean offset error is beyond this is not a measurement of the offset
+#: (N m): a model that left one stop while the truth stayed on the other (a tip-in from a
+#: twist estimate on the wrong side) sees the shaft torque in its engine innovation.
+BIAS_STAY_MAX_NM = 100.0
+#: Ticks at the end of a backlash stay left out of the offset estimate.
+BIAS_END_TICKS = 10
+#: Bound of the offset estimate (N m at the engine; EEC1 is a few per cent of 2-3 kN m off).
+BIAS_MAX_NM = 200.0
 
 
 class _ModeCoeffs:
@@ -96,6 +111,8 @@ class _GearCoeffs:
         "alpha",
         "alpha_pre",
         "backlash",
+        "bias_gain",
+        "bias_wait",
         "c",
         "contact",
         "gear",
@@ -129,6 +146,12 @@ class _GearCoeffs:
         self.alpha_pre = p.alpha - p.backlash_half_rad
         self.contact = _ModeCoeffs(g.contact)
         self.backlash = _ModeCoeffs(g.backlash)
+        # In backlash mode no torque crosses the driveline, so a lasting engine-speed
+        # innovation is an error of the engine torque signal: the filter's correction K r
+        # balances the prediction's drift B (u - true), hence offset error = -K r / B
+        b_u = self.backlash.Bd[0]
+        k_e = self.backlash.gains[1][0]
+        self.bias_gain = k_e / b_u if b_u > 0.0 else 0.0
         self.transient = tuple(
             tuple(tuple(float(v) for row in step[s] for v in row) for s in _SUBSETS)
             for step in g.contact.transient)
@@ -148,6 +171,9 @@ class _GearCoeffs:
         # the ratio is learned from one period of the first mode after the engine torque
         # settled: a mean begun in the ringing of a torque step is biased by its first swing
         self.ratio_wait = round(period_ticks)
+        # ... from BIAS_WAIT_PERIODS of the first mode after a (re)start: an engagement's jolt
+        # is torque through a driveline the model may already place in its backlash
+        self.bias_wait = len(self.transient) + round(BIAS_WAIT_PERIODS * period_ticks)
         # a torque change per tick as the rate it twists the driveline between engine and rim
         # (the sensor's share 1 − β of the twist, two_mass.c_measured)
         self.rim_rate = (1.0 - p.rim_share) / (p.k_drivel * period_s)
@@ -193,7 +219,8 @@ class HybridObserver:
     """
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
-    __slots__ = ("_bl", "_bl_file", "_bl_max", "_bl_min", "_contact_run", "_div_count", "_div_e",
+    __slots__ = ("_beta", "_beta_on", "_bias_last", "_bias_n", "_bias_sum", "_bl", "_bl_file",
+                 "_bl_max", "_bl_min", "_bl_run", "_contact_run", "_div_count", "_div_e",
                  "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a", "_eps_gear",
                  "_eps_n", "_eps_saved", "_gears", "_inv_ratio", "_last_torque", "_learn_sign",
                  "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
@@ -271,6 +298,18 @@ class HybridObserver:
         self._x1_prev = 0.0  # posterior wheel speed of the previous contact tick
         self._e_delay_ticks = table.settings.delays_s[0] / table.period_s
         self._contact_run = 0  # consecutive contact ticks
+        self._bl_run = 0  # consecutive backlash-mode ticks
+        # learned EEC1 torque offset (N m, claimed − true), taken out of the engine torque
+        self._beta = 0.0
+        self._beta_on = hybrid
+        # the current backlash stay's offset errors, taken in when it ends at a stop: a stay
+        # that never ends (the model in backlash mode, the truth in contact on a stop: its
+        # engine innovation is the shaft torque) or ends in a restart teaches nothing
+        self._bias_sum = 0.0
+        self._bias_n = 0
+        # the stay's newest errors, left out until older than BIAS_END_TICKS: the model
+        # declares contact a little after the truth, whose torque is in its last innovations
+        self._bias_last: deque[float] = deque()
         self._leave_sign = 0.0  # stop the last contact was left at (±1), 0: none
         self._learn_win = 0  # ticks left in the window after a re-contact
         self._learn_sum = 0.0
@@ -288,12 +327,22 @@ class HybridObserver:
         """Learned lumped backlash half-size (rad, wheel side), without the clutch pre-stage."""
         return self._bl
 
+    @property
+    def torque_offset_nm_est(self) -> float:
+        """Learned EEC1 torque offset (N m at the engine, claimed − true), taken out of the
+        engine torque: learned in backlash mode, where no torque crosses the driveline."""
+        return self._beta
+
+    def set_torque_offset(self, offset_nm: float) -> None:
+        b = offset_nm if _isfinite(offset_nm) else 0.0
+        self._beta = min(max(b, -BIAS_MAX_NM), BIAS_MAX_NM)
+
     def learned(self) -> dict:
         """What a restart should keep (the service writes it to its state file)."""
         self._select_ratio_gear(self._eps_gear)  # the current gear's value into the list
         by_gear = [None if s is None else s[0] for s in self._eps_saved]
         return {"backlash_half_rad_est": self._bl, "ratio_error_est": self._eps,
-                "ratio_error_by_gear": by_gear}
+                "ratio_error_by_gear": by_gear, "torque_offset_nm_est": self._beta}
 
     def restore(self, learned: dict) -> None:
         """Start from values ``learned()`` returned (clamped to the bounds)."""
@@ -306,6 +355,8 @@ class HybridObserver:
                     self._eps_saved[k] = [min(max(float(e), -RATIO_ERROR_MAX), RATIO_ERROR_MAX),
                                           float(1 << 30)]
         self.set_backlash_half(float(learned.get("backlash_half_rad_est", self._bl_file)))
+        if self._beta_on:
+            self.set_torque_offset(float(learned.get("torque_offset_nm_est", 0.0)))
 
     def _select_ratio_gear(self, gear: int) -> None:
         """Keep the ratio error learned in the gear driven so far, take up ``gear``'s (or, for
@@ -362,6 +413,7 @@ class HybridObserver:
             self._need_init = True
             self._publish_invalid(out, _INVALID)
             return
+        u -= self._beta
         if self._eps_a:  # only what learns the ratio needs the steadiness of u
             us = self._u_slow = self._u_slow + self._u_slow_a * (u - self._u_slow)
             lim = RATIO_STEADY_SHARE * us
@@ -439,8 +491,19 @@ class HybridObserver:
                     self._learn_sign = sgn
                 self._leave_sign = 0.0
                 self._contact_run = 0
+                n = self._bias_n
+                if n and -BIAS_STAY_MAX_NM < self._bias_sum / n < BIAS_STAY_MAX_NM:
+                    w = n * self.table.period_s / BIAS_TIME_S
+                    old = self._beta
+                    self.set_torque_offset(old + (w if w < 1.0 else 1.0) * self._bias_sum / n)
+                    u += old - self._beta  # this tick's input too (the prediction below)
+                self._bias_sum = 0.0
+                self._bias_n = 0
+                self._bias_last.clear()
             self._contact_run += 1
+            self._bl_run = 0
         else:
+            self._bl_run += 1
             if self.mode == _CONTACT:
                 self._leave_sign = 1.0 if x3 > 0.0 else -1.0
             if self._learn_win:
@@ -490,6 +553,14 @@ class HybridObserver:
                     self._need_init = True
             else:
                 self._div_count = 0
+            if (e_new and not contact and self._beta_on
+                    and self._bl_run >= BIAS_MIN_BACKLASH_TICKS and tr >= g.bias_wait
+                    and g.learn_resolved):
+                last = self._bias_last
+                last.append(-g.bias_gain * r0)
+                if len(last) > BIAS_END_TICKS:
+                    self._bias_sum += last.popleft()
+                    self._bias_n += 1
             # K is 6 x 2 row-major; with one measurement new only its column is used
             if e_new and w_new:
                 K = gains[0]
@@ -599,6 +670,7 @@ class HybridObserver:
         out.resets = self.resets
         out.backlash_half_rad_est = self._bl
         out.ratio_error_est = self._eps
+        out.torque_offset_nm_est = self._beta
 
         # 4. Prediction; the resistance is a known input evaluated at the measured wheel speed.
         roll = self._roll if ww > 0.0 else (-self._roll if ww < 0.0 else 0.0)
@@ -655,6 +727,9 @@ class HybridObserver:
         self._contact_run = 0
         self._leave_sign = 0.0
         self._learn_win = 0
+        self._bias_sum = 0.0
+        self._bias_n = 0
+        self._bias_last.clear()
 
     def _change_gear(self, g: _GearCoeffs, we: float) -> None:
         """A gear change without a decoupled phase (a power shift): the engine speed jumps with
@@ -709,6 +784,7 @@ class HybridObserver:
         out.resets = self.resets
         out.backlash_half_rad_est = self._bl
         out.ratio_error_est = self._eps
+        out.torque_offset_nm_est = self._beta
 
 
 class StaticEstimator:
@@ -732,6 +808,7 @@ class StaticEstimator:
         out.gear = inp.gear
         out.backlash_half_rad_est = math.nan
         out.ratio_error_est = math.nan
+        out.torque_offset_nm_est = math.nan
 
 
 def make_estimator(kind: str, table: GainTable, *, settle_periods: float = DEFAULT_SETTLE_PERIODS,
