@@ -158,7 +158,10 @@ class _Monitor:
     (``_fresh``: judged on the kernel's receive timestamps, not on when this thread ran): each
     input no older than its timeout, and none of them stale within the settling time before
     (a peer that stalls on a busy machine makes the inputs stale, and the observer then
-    rightly settles again before it claims a torque)."""
+    rightly settles again before it claims a torque), nor named invalid by the service itself
+    (InvalidInputs) within that time: a service starved on a busy machine sees inputs stale
+    that were fresh on the bus, and settles again after that too. A service that never takes
+    its inputs back makes no estimate fresh, which the tests' counts of fresh estimates catch."""
 
     def __init__(self, db) -> None:
         self.est1 = db.get_message_by_name("DRV_EST1")
@@ -167,6 +170,7 @@ class _Monitor:
         self.errors = 0
         self._last_input = dict.fromkeys(_REQUIRED, -float("inf"))
         self._fresh_since = dict.fromkeys(_REQUIRED, float("inf"))
+        self._named_invalid_t = -float("inf")  # the last DRV_EST1 with InvalidInputs set
         self._bus = can.Bus(interface="socketcan", channel=CHANNEL, can_filters=[
             {"can_id": p << 8, "can_mask": 0x03FFFF00, "extended": True}
             for p in (EST1_PGN, STATUS_PGN, *{pgn for pgn, _ in _REQUIRED})])
@@ -193,9 +197,11 @@ class _Monitor:
             elif pgn == EST1_PGN:
                 d = self.est1.decode(m.data, decode_choices=False)
                 t = m.timestamp
-                d["_fresh"] = all(t - self._last_input[k] <= age and
-                                  t - self._fresh_since[k] >= SETTLE_S
-                                  for k, age in _REQUIRED.items())
+                if d["InvalidInputs"]:
+                    self._named_invalid_t = t
+                d["_fresh"] = t - self._named_invalid_t >= SETTLE_S and all(
+                    t - self._last_input[k] <= age and t - self._fresh_since[k] >= SETTLE_S
+                    for k, age in _REQUIRED.items())
                 self.rows.append((time.monotonic(), "EST1", d))
             elif pgn == STATUS_PGN:
                 self.rows.append((time.monotonic(), "STATUS",

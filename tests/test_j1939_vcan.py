@@ -23,7 +23,9 @@ import pytest
 
 from driveline_rt.can.address_claim import CLAIM_WAIT_S, J1939Name
 from driveline_rt.can.dbc import load_database
+from driveline_rt.can.j1939 import pgn_of, shortest_period_s
 from driveline_rt.can.logs import CanLogReader
+from driveline_rt.can.source_guard import RateWatch
 from driveline_rt.offline.plant.ecu import ECU_NAMES
 from driveline_rt.params import default_config_dir
 
@@ -187,16 +189,28 @@ def test_vcan_address_claim_request_conflicts_and_a_second_sender(tmp_path):
                and bytes(f.data) == marks["spoof"]]
     assert len(spoofed) == 200
     s0, s1 = spoofed[0], spoofed[-1]
-    during = [r for t, r in rows if s0 + 0.5 <= t <= s1]
+    # seen within 0.5 s plus what the engine's own EEC1 was behind its schedule when the second
+    # sender began (source_guard: a sender that fell behind may catch up; a starved guest's
+    # sim-ecu falls behind), measured on the log with the guard's own rule
+    eec1 = db.get_message_by_name("EEC1")
+    watch = RateWatch(shortest_period_s(pgn_of(eec1.frame_id), eec1.cycle_time))
+    for f in frames:
+        if f.t_s >= s0:
+            break
+        if (f.can_id >> 8) & 0xFFFF == 0xF004 and f.can_id & 0xFF == 0x00:
+            watch.verdict(f.t_s, bytes(f.data))
+    seen_s = 0.5 + max(0.0, watch.behind_s)
+    during = [r for t, r in rows if s0 + seen_s <= t <= s1]
     near = [round(t - s0, 3) for t, _ in rows if s0 - 0.1 < t < s1 + 0.5]
     assert during, (f"no DRV_EST1 within {s1 - s0:.3f} s of second sender after its first "
                     f"0.5 s; DRV_EST1 near it, s after its first frame: {near[:40]}")
     engine = sum(1 for f in frames if (f.can_id >> 8) & 0xFFFF == 0xF004 and s0 <= f.t_s <= s1
                  and bytes(f.data) != marks["spoof"])
     wrong = [(round(t - s0, 3), r["EstValid"], r["InvalidInputs"]) for t, r in rows
-             if s0 + 0.5 <= t <= s1 and not (r["EstValid"] == 0 and r["InvalidInputs"] & 3 == 3)]
+             if s0 + seen_s <= t <= s1 and not (r["EstValid"] == 0 and r["InvalidInputs"] & 3 == 3)]
     assert not wrong, (f"valid while the second sender ({200 / (s1 - s0):.0f} frames/s beside "
-                       f"the engine's {engine / (s1 - s0):.0f}) sent: {wrong[:20]}")
+                       f"the engine's {engine / (s1 - s0):.0f}) sent, from {seen_s:.3f} s: "
+                       f"{wrong[:20]}")
     first_invalid = next(t for t, r in rows if t >= s0 and r["EstValid"] == 0)
     intrusions = [f.t_s for f in frames if f.can_id & 0x03FFFFFF == 0x00EEFF00
                   and int.from_bytes(f.data, "little") == INTRUDER_NAME]
