@@ -507,6 +507,27 @@ def test_a_backlash_stay_that_never_ends_at_a_stop_teaches_no_torque_offset():
     assert obs.torque_offset_nm_est == 0.0
 
 
+@pytest.mark.parametrize("ticks_missed", [False, True])
+def test_a_backlash_stay_with_missed_ticks_teaches_no_torque_offset(ticks_missed):
+    """A stay that reaches a stop is learned from, unless the loop missed ticks in it (the
+    service's coast over an overrun): its innovations are then the loop's timing."""
+    p = TABLE.gear(4).two_mass
+    obs, inp, out = started(gear=4, torque_nm=p.b_total * 10.0 * p.i_total + 60.0)
+    for _ in range(120):
+        obs.x[3] = 0.0  # mid-gap
+        obs.x[2] = 0.0
+        obs.step(inp, out)
+    if ticks_missed:
+        obs.discard_stay()
+    inp.engine_speed_rad_s = 10.3 * p.i_total  # the sides move apart: to the stop
+    modes = []
+    for _ in range(100):
+        obs.step(inp, out)
+        modes.append(out.mode)
+    assert Mode.CONTACT in modes
+    assert (obs.torque_offset_nm_est == 0.0) == ticks_missed
+
+
 def test_a_table_whose_slope_is_driven_by_other_states_is_refused():
     """The step predicts [δ, v_δ] from the slope block alone (the model's structure)."""
     import copy

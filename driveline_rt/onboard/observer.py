@@ -219,12 +219,12 @@ class HybridObserver:
     """
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
-    __slots__ = ("_beta", "_beta_on", "_bias_last", "_bias_n", "_bias_sum", "_bl", "_bl_file",
-                 "_bl_max", "_bl_min", "_bl_run", "_contact_run", "_div_count", "_div_e",
-                 "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a", "_eps_gear",
-                 "_eps_n", "_eps_saved", "_gears", "_inv_ratio", "_last_torque", "_learn_sign",
-                 "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
-                 "_res_prev", "_roll", "_settle", "_slip_a", "_slip_f", "_slip_gear",
+    __slots__ = ("_beta", "_beta_on", "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl",
+                 "_bl_file", "_bl_max", "_bl_min", "_bl_run", "_contact_run", "_div_count",
+                 "_div_e", "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a",
+                 "_eps_gear", "_eps_n", "_eps_saved", "_gears", "_inv_ratio", "_last_torque",
+                 "_learn_sign", "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears",
+                 "_need_init", "_res_prev", "_roll", "_settle", "_slip_a", "_slip_f", "_slip_gear",
                  "_slope_known", "_speed_ratio_tol", "_steady_run", "_torque_at_w", "_tr",
                  "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev",
                  "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets", "table",
@@ -310,6 +310,7 @@ class HybridObserver:
         # the stay's newest errors, left out until older than BIAS_END_TICKS: the model
         # declares contact a little after the truth, whose torque is in its last innovations
         self._bias_last: deque[float] = deque()
+        self._bias_void = False  # the loop missed ticks in this stay: it teaches nothing
         self._leave_sign = 0.0  # stop the last contact was left at (±1), 0: none
         self._learn_win = 0  # ticks left in the window after a re-contact
         self._learn_sum = 0.0
@@ -336,6 +337,13 @@ class HybridObserver:
     def set_torque_offset(self, offset_nm: float) -> None:
         b = offset_nm if _isfinite(offset_nm) else 0.0
         self._beta = min(max(b, -BIAS_MAX_NM), BIAS_MAX_NM)
+
+    def discard_stay(self) -> None:
+        """The loop missed ticks (``EstimationPipeline.coast``): in a backlash stay the engine
+        innovations after a coast are the loop's timing, not an offset; that stay teaches
+        nothing."""
+        if self.mode == _BACKLASH:
+            self._bias_void = True
 
     def learned(self) -> dict:
         """What a restart should keep (the service writes it to its state file)."""
@@ -492,7 +500,8 @@ class HybridObserver:
                 self._leave_sign = 0.0
                 self._contact_run = 0
                 n = self._bias_n
-                if n and -BIAS_STAY_MAX_NM < self._bias_sum / n < BIAS_STAY_MAX_NM:
+                if (n and not self._bias_void
+                        and -BIAS_STAY_MAX_NM < self._bias_sum / n < BIAS_STAY_MAX_NM):
                     w = n * self.table.period_s / BIAS_TIME_S
                     old = self._beta
                     self.set_torque_offset(old + (w if w < 1.0 else 1.0) * self._bias_sum / n)
@@ -500,6 +509,7 @@ class HybridObserver:
                 self._bias_sum = 0.0
                 self._bias_n = 0
                 self._bias_last.clear()
+                self._bias_void = False
             self._contact_run += 1
             self._bl_run = 0
         else:
@@ -730,6 +740,7 @@ class HybridObserver:
         self._bias_sum = 0.0
         self._bias_n = 0
         self._bias_last.clear()
+        self._bias_void = False
 
     def _change_gear(self, g: _GearCoeffs, we: float) -> None:
         """A gear change without a decoupled phase (a power shift): the engine speed jumps with

@@ -72,6 +72,8 @@ class EstimationPipeline:
         for _ in range(min(n_ticks, MAX_COAST_TICKS)):
             step(inp, out)
         inp.engine_speed_new, inp.wheel_speed_new = e_new, w_new
+        if isinstance(self.observer, HybridObserver):
+            self.observer.discard_stay()
 
     def can_filters(self) -> list[dict]:
         return self.decoder.can_filters()
