@@ -65,7 +65,8 @@ RATIO_MAX_GAP_TICKS = 20
 BACKLASH_LEARN_RATE = 0.5
 #: The backlash estimate stays within these multiples of the vehicle file's.
 BACKLASH_BOUNDS = (0.3, 3.0)
-#: Time constant (s spent in backlash mode) of the EEC1 torque offset estimate.
+#: A backlash stay this long (s) moves the EEC1 torque offset estimate all the way to what it
+#: measured; a shorter one in proportion.
 BIAS_TIME_S = 0.5
 #: Ticks in backlash mode before the offset is learned (the switch's own transient first).
 BIAS_MIN_BACKLASH_TICKS = 5
@@ -219,12 +220,12 @@ class HybridObserver:
     """
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
-    __slots__ = ("_beta", "_beta_on", "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl",
-                 "_bl_file", "_bl_max", "_bl_min", "_bl_run", "_contact_run", "_div_count",
-                 "_div_e", "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a",
-                 "_eps_gear", "_eps_n", "_eps_saved", "_gears", "_inv_ratio", "_last_torque",
-                 "_learn_sign", "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears",
-                 "_need_init", "_res_prev", "_roll", "_settle", "_slip_a", "_slip_f", "_slip_gear",
+    __slots__ = ("_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file",
+                 "_bl_max", "_bl_min", "_bl_run", "_contact_run", "_div_count", "_div_e",
+                 "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a", "_eps_gear",
+                 "_eps_n", "_eps_saved", "_gears", "_inv_ratio", "_last_torque", "_learn_sign",
+                 "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
+                 "_res_prev", "_roll", "_settle", "_slip_a", "_slip_f", "_slip_gear",
                  "_slope_known", "_speed_ratio_tol", "_steady_run", "_torque_at_w", "_tr",
                  "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev",
                  "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets", "table",
@@ -301,7 +302,6 @@ class HybridObserver:
         self._bl_run = 0  # consecutive backlash-mode ticks
         # learned EEC1 torque offset (N m, claimed − true), taken out of the engine torque
         self._beta = 0.0
-        self._beta_on = hybrid
         # the current backlash stay's offset errors, taken in when it ends at a stop: a stay
         # that never ends (the model in backlash mode, the truth in contact on a stop: its
         # engine innovation is the shaft torque) or ends in a restart teaches nothing
@@ -363,7 +363,7 @@ class HybridObserver:
                     self._eps_saved[k] = [min(max(float(e), -RATIO_ERROR_MAX), RATIO_ERROR_MAX),
                                           float(1 << 30)]
         self.set_backlash_half(float(learned.get("backlash_half_rad_est", self._bl_file)))
-        if self._beta_on:
+        if self.hybrid:  # the linear baseline learns nothing
             self.set_torque_offset(float(learned.get("torque_offset_nm_est", 0.0)))
 
     def _select_ratio_gear(self, gear: int) -> None:
@@ -563,9 +563,9 @@ class HybridObserver:
                     self._need_init = True
             else:
                 self._div_count = 0
-            if (e_new and not contact and self._beta_on
-                    and self._bl_run >= BIAS_MIN_BACKLASH_TICKS and tr >= g.bias_wait
-                    and g.learn_resolved):
+            # (not contact: hybrid only; the linear baseline is always in contact)
+            if (e_new and not contact and self._bl_run >= BIAS_MIN_BACKLASH_TICKS
+                    and tr >= g.bias_wait and g.learn_resolved):
                 last = self._bias_last
                 last.append(-g.bias_gain * r0)
                 if len(last) > BIAS_END_TICKS:
