@@ -528,6 +528,44 @@ def test_a_backlash_stay_with_missed_ticks_teaches_no_torque_offset(ticks_missed
     assert (obs.torque_offset_nm_est == 0.0) == ticks_missed
 
 
+def _held_mid_gap(torque_nm: float, ticks: int, gear: int = 4):
+    """Measured speeds that move together (a driveline in contact, or one floating in its gap)
+    from a model put mid-gap once: the modes it publishes and its torque estimates."""
+    obs, inp, out = started(gear=gear, torque_nm=torque_nm)
+    obs.x[3] = 0.0
+    obs.x[2] = 0.0
+    modes, torques = [], []
+    for _ in range(ticks):
+        obs.step(inp, out)
+        modes.append(out.mode)
+        torques.append(out.shaft_torque_nm)
+    return obs, modes, torques
+
+
+def test_a_model_stuck_in_the_gap_while_the_truth_pulls_on_a_stop_is_put_on_that_stop():
+    """The engine does not speed up under 900 N m: the shaft carries it, so the truth is on
+    the positive stop although the model's relative speed never takes it there."""
+    p = TABLE.gear(4).two_mass
+    obs, modes, torques = _held_mid_gap(900.0, 100)
+    first = modes.index(Mode.CONTACT)
+    assert observer_mod.STUCK_MIN_TICKS <= first <= 40  # within 0.4 s, not at once
+    assert all(m == Mode.BACKLASH for m in modes[:first])
+    assert all(m == Mode.CONTACT for m in modes[first:])
+    assert obs.x[3] == pytest.approx(p.alpha)
+    steady = (900.0 - p.b_total * 10.0 * p.i_total) * p.i_total  # the engine's balance
+    assert 0.5 * steady < torques[-1] < 1.5 * steady
+    assert obs.torque_offset_nm_est == 0.0  # no crossing: nothing learned from it
+
+
+def test_a_long_roll_in_the_gap_with_an_unlearned_torque_offset_stays_in_the_backlash():
+    """The driveline floating in its gap, the sides together, the engine torque signal 60 N m
+    above the engine's own losses (an EEC1 offset of 2.6 % of reference, not learned yet):
+    that is no shaft torque, and no contact for 3 s."""
+    p = TABLE.gear(4).two_mass
+    _, modes, _ = _held_mid_gap(p.b_total * 10.0 * p.i_total + 60.0, 300)
+    assert all(m == Mode.BACKLASH for m in modes)
+
+
 def test_a_table_whose_slope_is_driven_by_other_states_is_refused():
     """The step predicts [δ, v_δ] from the slope block alone (the model's structure)."""
     import copy

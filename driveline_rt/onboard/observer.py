@@ -80,6 +80,21 @@ BIAS_STAY_MAX_NM = 100.0
 BIAS_END_TICKS = 10
 #: Bound of the offset estimate (N m at the engine; EEC1 is a few per cent of 2-3 kN m off).
 BIAS_MAX_NM = 200.0
+#: In backlash mode the engine innovation, as an engine torque error (``bias_gain``), is the
+#: EEC1 offset left over, a few tens of N m; beyond this (N m, low-passed over STUCK_TIME_S)
+#: it is a shaft torque the model does not have: the truth is in contact on a stop while the
+#: model sits in its gap, and the model is put on that stop.
+STUCK_ENGINE_NM = 100.0
+STUCK_TIME_S = 0.1
+#: ... each tick's error clipped to this (N m): it takes some ten ticks of one to decide
+STUCK_CLIP_NM = 2.0 * STUCK_ENGINE_NM
+#: ... while the engine torque changes slower than this (N m/s): in a tip-in the engine
+#: innovation carries the torque signal's timing (a 6 kN m/s step, 20 ms late, is 120 N m)
+STUCK_STEADY_NM_S = 3000.0
+#: ... after this many ticks of the stay (a clunk's rebounds are shorter, and ring)
+STUCK_MIN_TICKS = 20
+#: ... unless the model's own relative speed takes it to that stop within this many ticks.
+STUCK_ARRIVE_TICKS = 10
 
 
 class _ModeCoeffs:
@@ -226,7 +241,8 @@ class HybridObserver:
                  "_eps_n", "_eps_saved", "_gears", "_inv_ratio", "_last_torque", "_learn_sign",
                  "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
                  "_res_prev", "_roll", "_settle", "_slip_a", "_slip_f", "_slip_gear",
-                 "_slope_known", "_speed_ratio_tol", "_steady_run", "_torque_at_w", "_tr",
+                 "_slope_known", "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du",
+                 "_stuck_f", "_torque_at_w", "_tr",
                  "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev",
                  "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets", "table",
                  "x")
@@ -311,6 +327,10 @@ class HybridObserver:
         # declares contact a little after the truth, whose torque is in its last innovations
         self._bias_last: deque[float] = deque()
         self._bias_void = False  # the loop missed ticks in this stay: it teaches nothing
+        # this stay's engine innovation as an engine torque error, low-passed (STUCK_TIME_S)
+        self._stuck_f = 0.0
+        self._stuck_a = table.period_s / STUCK_TIME_S if hybrid else 0.0
+        self._stuck_du = STUCK_STEADY_NM_S * table.period_s
         self._leave_sign = 0.0  # stop the last contact was left at (±1), 0: none
         self._learn_win = 0  # ticks left in the window after a re-contact
         self._learn_sum = 0.0
@@ -516,6 +536,7 @@ class HybridObserver:
             self._bl_run += 1
             if self.mode == _CONTACT:
                 self._leave_sign = 1.0 if x3 > 0.0 else -1.0
+                self._stuck_f = 0.0
             if self._learn_win:
                 # back into the backlash before the window ended: the contact was declared
                 # early (a larger backlash); what the filter took out so far says how much
@@ -564,13 +585,28 @@ class HybridObserver:
             else:
                 self._div_count = 0
             # (not contact: hybrid only; the linear baseline is always in contact)
-            if (e_new and not contact and self._bl_run >= BIAS_MIN_BACKLASH_TICKS
-                    and tr >= g.bias_wait and g.learn_resolved):
-                last = self._bias_last
-                last.append(-g.bias_gain * r0)
-                if len(last) > BIAS_END_TICKS:
-                    self._bias_sum += last.popleft()
-                    self._bias_n += 1
+            if e_new and not contact and self._bl_run >= BIAS_MIN_BACKLASH_TICKS:
+                err = -g.bias_gain * r0
+                if tr >= g.bias_wait and g.learn_resolved:
+                    last = self._bias_last
+                    last.append(err)
+                    if len(last) > BIAS_END_TICKS:
+                        self._bias_sum += last.popleft()
+                        self._bias_n += 1
+                if -self._stuck_du < u - self._u_prev < self._stuck_du:
+                    # clipped: one tick's glitch within the divergence bound does not decide
+                    e = (STUCK_CLIP_NM if err > STUCK_CLIP_NM
+                         else -STUCK_CLIP_NM if err < -STUCK_CLIP_NM else err)
+                    stuck = self._stuck_f = self._stuck_f + self._stuck_a * (e - self._stuck_f)
+                else:
+                    stuck = self._stuck_f = 0.0
+                if (not -STUCK_ENGINE_NM < stuck < STUCK_ENGINE_NM
+                        and self._bl_run >= STUCK_MIN_TICKS):
+                    # unless the model is on its way there: a late re-contact, not a stuck one
+                    stop = alpha if stuck > 0.0 else -alpha
+                    rate = (x0 / i_tot - x1 + kc * (x2 - x3)) * self.table.period_s
+                    if (stop - x3) * rate <= 0.0 or abs(stop - x3) > STUCK_ARRIVE_TICKS * abs(rate):
+                        x2, x3 = self._to_stop(g, stuck, x0, x1)
             # K is 6 x 2 row-major; with one measurement new only its column is used
             if e_new and w_new:
                 K = gains[0]
@@ -741,6 +777,21 @@ class HybridObserver:
         self._bias_n = 0
         self._bias_last.clear()
         self._bias_void = False
+        self._stuck_f = 0.0
+
+    def _to_stop(self, g: _GearCoeffs, stuck_nm: float, x0: float, x1: float,
+                 ) -> tuple[float, float]:
+        """The truth is in contact while the model is in the gap: the engine innovation of
+        ``stuck_nm`` (engine N m) is the shaft torque ``stuck_nm · i`` on the stop of its sign.
+        Returns the twist and backlash position that give that torque there; Eq. (7) then
+        holds the contact (or lets go, if the truth leaves the stop). The stay teaches neither
+        the offset nor the backlash size (it was no crossing)."""
+        x3 = g.alpha if stuck_nm > 0.0 else -g.alpha
+        x2 = x3 + (stuck_nm * g.i_total - g.c * (x0 / g.i_total - x1)) / g.k
+        self._bias_void = True
+        self._leave_sign = 0.0
+        self._stuck_f = 0.0
+        return x2, x3
 
     def _change_gear(self, g: _GearCoeffs, we: float) -> None:
         """A gear change without a decoupled phase (a power shift): the engine speed jumps with
