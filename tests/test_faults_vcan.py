@@ -260,7 +260,8 @@ def _valid_at_the_end(rows: list[dict], n: int) -> float:
     (after it every input goes stale and the outputs rightly invalid; on a slow machine a peer
     that falls behind makes inputs stale too, and an estimate then rightly says so)."""
     fresh = [r for r in rows if r["_fresh"]]
-    assert len(fresh) >= n, f"only {len(fresh)} estimates made from fresh inputs"
+    assert len(fresh) >= n, (f"only {len(fresh)} of {len(rows)} estimates made from fresh "
+                             f"inputs; the others by cause {_why_stale(rows)}")
     valid = _valid(fresh)
     last = np.flatnonzero(valid)[-1]
     return float(valid[max(0, last - n + 1): last + 1].mean())
@@ -274,6 +275,17 @@ def _assert_valid_at_the_end(rows: list[dict], n: int, what: str, result: dict) 
                          f"{_why_invalid(rows)}; counters {counters(result['log'])}; "
                          f"last warnings {warnings[-6:]}")
     return share
+
+
+def _why_stale(rows: list[dict]) -> dict[str, int]:
+    """How many estimates were not from fresh inputs, by whether the service itself flagged
+    its inputs and the mode it published: for the message of a failed assertion."""
+    out: dict[str, int] = {}
+    for r in rows:
+        if not r["_fresh"]:
+            key = f"flagged={int(r['InvalidInputs'] != 0)} mode={int(r['EstMode'])}"
+            out[key] = out.get(key, 0) + 1
+    return out
 
 
 def _why_invalid(rows: list[dict]) -> dict[str, int]:
@@ -391,7 +403,9 @@ def test_vcan_bad_dlc_error_frames_and_spoofed_sources_are_counted_or_filtered(
 def test_vcan_spoofed_sources_are_counted_when_kernel_filters_are_off(tmp_path, db, gear8,
                                                                       startup_timeout_s):
     _, frames = gear8
-    good = [f for f in frames if f[0] < 4.0]
+    # 6 s: the spoofs double the EEC1 and HRW traffic, and in a starved guest a 4 s log left
+    # 78 estimates from fresh inputs, too few to judge by
+    good = [f for f in frames if f[0] < 6.0]
     spoof = [(f[0] + 0.0005, make_can_id(6, pgn_of(f[1]), 0x17), f[2])
              for f in good if pgn_of(f[1]) in (EEC1, HRW) and f[0] >= 1.0]
     with _session(tmp_path, db, startup_timeout_s,
