@@ -261,7 +261,8 @@ def _valid_at_the_end(rows: list[dict], n: int) -> float:
     that falls behind makes inputs stale too, and an estimate then rightly says so)."""
     fresh = [r for r in rows if r["_fresh"]]
     assert len(fresh) >= n, (f"only {len(fresh)} of {len(rows)} estimates made from fresh "
-                             f"inputs; the others by cause {_why_stale(rows)}")
+                             f"inputs; the others by cause "
+                             f"{_by_cause(r for r in rows if not r['_fresh'])}")
     valid = _valid(fresh)
     last = np.flatnonzero(valid)[-1]
     return float(valid[max(0, last - n + 1): last + 1].mean())
@@ -277,26 +278,19 @@ def _assert_valid_at_the_end(rows: list[dict], n: int, what: str, result: dict) 
     return share
 
 
-def _why_stale(rows: list[dict]) -> dict[str, int]:
-    """How many estimates were not from fresh inputs, by whether the service itself flagged
-    its inputs and the mode it published: for the message of a failed assertion."""
+def _by_cause(rows) -> dict[str, int]:
+    """How many of ``rows`` had which InvalidInputs and mode: for the message of a failed
+    assertion."""
     out: dict[str, int] = {}
     for r in rows:
-        if not r["_fresh"]:
-            key = f"flagged={int(r['InvalidInputs'] != 0)} mode={int(r['EstMode'])}"
-            out[key] = out.get(key, 0) + 1
+        key = f"inputs=0x{int(r['InvalidInputs']):X} mode={int(r['EstMode'])}"
+        out[key] = out.get(key, 0) + 1
     return out
 
 
 def _why_invalid(rows: list[dict]) -> dict[str, int]:
-    """How many of the fresh-input estimates were invalid, by InvalidInputs and mode: for the
-    message of a failed assertion."""
-    out: dict[str, int] = {}
-    for r in rows:
-        if r["_fresh"] and r["EstValid"] != 1:
-            key = f"inputs=0x{int(r['InvalidInputs']):X} mode={int(r['EstMode'])}"
-            out[key] = out.get(key, 0) + 1
-    return out
+    """The fresh-input estimates that were invalid, by cause."""
+    return _by_cause(r for r in rows if r["_fresh"] and r["EstValid"] != 1)
 
 
 @pytest.fixture(scope="module")

@@ -329,7 +329,7 @@ class HybridObserver:
         self._bias_void = False  # the loop missed ticks in this stay: it teaches nothing
         # this stay's engine innovation as an engine torque error, low-passed (STUCK_TIME_S)
         self._stuck_f = 0.0
-        self._stuck_a = table.period_s / STUCK_TIME_S if hybrid else 0.0
+        self._stuck_a = table.period_s / STUCK_TIME_S
         self._stuck_du = STUCK_STEADY_NM_S * table.period_s
         self._leave_sign = 0.0  # stop the last contact was left at (±1), 0: none
         self._learn_win = 0  # ticks left in the window after a re-contact
@@ -603,8 +603,9 @@ class HybridObserver:
                 if (not -STUCK_ENGINE_NM < stuck < STUCK_ENGINE_NM
                         and self._bl_run >= STUCK_MIN_TICKS):
                     # unless the model is on its way there: a late re-contact, not a stuck one
+                    # (h of Eq. (7) above, θ̇_b in backlash mode; not contact: it was computed)
                     stop = alpha if stuck > 0.0 else -alpha
-                    rate = (x0 / i_tot - x1 + kc * (x2 - x3)) * self.table.period_s
+                    rate = h * self.table.period_s
                     if (stop - x3) * rate <= 0.0 or abs(stop - x3) > STUCK_ARRIVE_TICKS * abs(rate):
                         x2, x3 = self._to_stop(g, stuck, x0, x1)
             # K is 6 x 2 row-major; with one measurement new only its column is used
