@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -574,3 +575,43 @@ def test_a_table_whose_slope_is_driven_by_other_states_is_refused():
     table.gears[2].backlash.Ad[4, 1] = 1e-3  # δ driven by the wheel speed
     with pytest.raises(ValueError, match="random walk"):
         HybridObserver(table)
+
+
+def _first_contact_after(t_s: float, stamps, modes) -> float:
+    return next(t for t, m in zip(stamps, modes, strict=True) if t >= t_s and m == Mode.CONTACT)
+
+
+def test_a_model_late_to_the_stop_of_a_smaller_gap_is_put_on_it_by_the_impact(monkeypatch):
+    """The truth's gap is 0.6x the file's: at the tip-in it reaches its stop while the model
+    is still travelling. The engine feels the impact before the model gets there, and the check
+    puts the model on that stop 5 ticks sooner than the model's own relative speed does; the
+    torque in the 0.2 s after the contact is the better for it (1.0 against 3.0 kN m RMS when
+    this was written, of a 6.1 kN m peak)."""
+    from simcache import simulate_cached
+
+    from driveline_rt.offline.replay import replay_frames
+    from driveline_rt.offline.simulate import LOG_EPOCH_S
+    from driveline_rt.onboard.pipeline import load_runtime
+    from driveline_rt.service_config import default_config_dir, load_service_config
+
+    _, trace, frames = simulate_cached(Path(__file__).parent / "files" / "late_contact_gear4.toml")
+    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
+    gap = trace.in_backlash.astype(bool)
+    entries = trace.t_s[np.flatnonzero(gap[:-1] & ~gap[1:]) + 1]
+    t_contact = float(entries[entries > 5.0][0])  # the tip-in's, after a stay of a second
+    cfg = load_service_config(default_config_dir() / "service.toml")
+    period = cfg.config.loop.period_s
+
+    def run() -> tuple[float, float]:
+        rows = replay_frames(log, load_runtime(cfg).pipeline("hybrid"), period).rows
+        stamps = [r[0] for r in rows]
+        t_model = _first_contact_after(t_contact - 0.2, stamps, [r[3] for r in rows])
+        win = [(r[1], np.interp(r[0], trace.t_s, trace.shaft_torque_nm)) for r in rows
+               if t_contact <= r[0] < t_contact + 0.2]
+        return t_model, math.sqrt(np.mean([(e - t) ** 2 for e, t in win]))
+
+    t_with, rms_with = run()
+    monkeypatch.setattr(observer_mod, "IMPACT_ENGINE_NM", math.inf)
+    t_without, rms_without = run()
+    assert t_contact <= t_with <= t_without - 3 * period  # never before the truth: no guess
+    assert rms_with < 0.6 * rms_without

@@ -95,6 +95,17 @@ STUCK_STEADY_NM_S = 3000.0
 STUCK_MIN_TICKS = 20
 #: ... unless the model's own relative speed takes it to that stop within this many ticks.
 STUCK_ARRIVE_TICKS = 10
+#: A model late to the stop it is travelling to (the truth's gap smaller than the file's, or
+#: the gap entered further on than the model placed it): the truth's impact shows in the
+#: engine innovation as an engine torque error of the direction of travel, a step on what the
+#: stay showed before (the unlearned offset). IMPACT_SAMPLES engine speeds in a row beyond
+#: IMPACT_ENGINE_NM of that step put the model on the stop; the stuck check would wait
+#: STUCK_ARRIVE_TICKS for a model already on its way. 2 samples took the jolt of the truth
+#: leaving the other stop for an impact (seed 2026: 16 cases worse by > 0.5 point).
+IMPACT_ENGINE_NM = 40.0
+IMPACT_SAMPLES = 3
+#: ... after this many ticks of the stay (the step is taken against the stay's mean so far)
+IMPACT_MIN_TICKS = 10
 
 
 class _ModeCoeffs:
@@ -238,7 +249,8 @@ class HybridObserver:
     __slots__ = ("_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file",
                  "_bl_max", "_bl_min", "_bl_run", "_contact_run", "_div_count", "_div_e",
                  "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a", "_eps_gear",
-                 "_eps_n", "_eps_saved", "_gears", "_inv_ratio", "_last_torque", "_learn_sign",
+                 "_eps_n", "_eps_saved", "_gears", "_imp_n", "_imp_run", "_imp_sum",
+                 "_inv_ratio", "_last_torque", "_learn_sign",
                  "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
                  "_res_prev", "_roll", "_settle", "_slip_a", "_slip_f", "_slip_gear",
                  "_slope_known", "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du",
@@ -331,6 +343,10 @@ class HybridObserver:
         self._stuck_f = 0.0
         self._stuck_a = table.period_s / STUCK_TIME_S
         self._stuck_du = STUCK_STEADY_NM_S * table.period_s
+        # the impact check: this stay's engine torque error so far, and its run of steps
+        self._imp_sum = 0.0
+        self._imp_n = 0
+        self._imp_run = 0
         self._leave_sign = 0.0  # stop the last contact was left at (±1), 0: none
         self._learn_win = 0  # ticks left in the window after a re-contact
         self._learn_sum = 0.0
@@ -537,6 +553,9 @@ class HybridObserver:
             if self.mode == _CONTACT:
                 self._leave_sign = 1.0 if x3 > 0.0 else -1.0
                 self._stuck_f = 0.0
+                self._imp_sum = 0.0
+                self._imp_n = 0
+                self._imp_run = 0
             if self._learn_win:
                 # back into the backlash before the window ended: the contact was declared
                 # early (a larger backlash); what the filter took out so far says how much
@@ -600,7 +619,26 @@ class HybridObserver:
                     stuck = self._stuck_f = self._stuck_f + self._stuck_a * (e - self._stuck_f)
                 else:
                     stuck = self._stuck_f = 0.0
-                if (not -STUCK_ENGINE_NM < stuck < STUCK_ENGINE_NM
+                # The impact check (h: θ̇_b, the direction of travel). Only past the middle of
+                # the gap: a model that left its stop early sees the truth leave it later, a
+                # jolt of the engine of the same sign (seed 2026 case_0016).
+                impact = False
+                n = self._imp_n
+                if self._bl_run >= IMPACT_MIN_TICKS and n >= 3:
+                    step = err - self._imp_sum / n
+                    if (step * h > 0.0 and err * h > 0.0 and x3 * h > 0.0
+                            and not -IMPACT_ENGINE_NM < step < IMPACT_ENGINE_NM):
+                        self._imp_run += 1
+                        if self._imp_run >= IMPACT_SAMPLES:
+                            impact = True
+                            x2, x3 = self._on_stop(g, step, x0, x1)
+                            self._imp_run = 0
+                    else:
+                        self._imp_run = 0
+                if not impact:
+                    self._imp_sum += err
+                    self._imp_n = n + 1
+                if (not impact and not -STUCK_ENGINE_NM < stuck < STUCK_ENGINE_NM
                         and self._bl_run >= STUCK_MIN_TICKS):
                     # unless the model is on its way there: a late re-contact, not a stuck one
                     # (h of Eq. (7) above, θ̇_b in backlash mode; not contact: it was computed)
@@ -779,20 +817,28 @@ class HybridObserver:
         self._bias_last.clear()
         self._bias_void = False
         self._stuck_f = 0.0
+        self._imp_sum = 0.0
+        self._imp_n = 0
+        self._imp_run = 0
+
+    def _on_stop(self, g: _GearCoeffs, engine_nm: float, x0: float, x1: float,
+                 ) -> tuple[float, float]:
+        """The twist and backlash position that carry ``engine_nm · i`` on the stop of its
+        sign; Eq. (7) then holds the contact (or lets go, if the truth leaves the stop)."""
+        x3 = g.alpha if engine_nm > 0.0 else -g.alpha
+        x2 = x3 + (engine_nm * g.i_total - g.c * (x0 / g.i_total - x1)) / g.k
+        self._stuck_f = 0.0
+        return x2, x3
 
     def _to_stop(self, g: _GearCoeffs, stuck_nm: float, x0: float, x1: float,
                  ) -> tuple[float, float]:
         """The truth is in contact while the model is in the gap: the engine innovation of
-        ``stuck_nm`` (engine N m) is the shaft torque ``stuck_nm · i`` on the stop of its sign.
-        Returns the twist and backlash position that give that torque there; Eq. (7) then
-        holds the contact (or lets go, if the truth leaves the stop). The stay teaches neither
-        the offset nor the backlash size (it was no crossing)."""
-        x3 = g.alpha if stuck_nm > 0.0 else -g.alpha
-        x2 = x3 + (stuck_nm * g.i_total - g.c * (x0 / g.i_total - x1)) / g.k
+        ``stuck_nm`` (engine N m) is the shaft torque ``stuck_nm · i`` on the stop of its sign
+        (``_on_stop``). The stay teaches neither the offset nor the backlash size (it was no
+        crossing). A late arrival (the impact check) is a crossing and keeps both."""
         self._bias_void = True
         self._leave_sign = 0.0
-        self._stuck_f = 0.0
-        return x2, x3
+        return self._on_stop(g, stuck_nm, x0, x1)
 
     def _change_gear(self, g: _GearCoeffs, we: float) -> None:
         """A gear change without a decoupled phase (a power shift): the engine speed jumps with
