@@ -615,3 +615,38 @@ def test_a_model_late_to_the_stop_of_a_smaller_gap_is_put_on_it_by_the_impact(mo
     t_without, rms_without = run()
     assert t_contact <= t_with <= t_without - 3 * period  # never before the truth: no guess
     assert rms_with < 0.6 * rms_without
+
+
+def test_no_impact_is_read_from_a_stay_the_loop_coasted_over():
+    """After missed ticks the engine innovations are the loop's timing: in a stay the service
+    coasted over (``discard_stay``) the model arrives on its own, as without the check."""
+    from simcache import simulate_cached
+
+    from driveline_rt.offline.replay import replay_frames
+    from driveline_rt.offline.simulate import LOG_EPOCH_S
+    from driveline_rt.onboard.pipeline import load_runtime
+    from driveline_rt.service_config import default_config_dir, load_service_config
+
+    _, _, frames = simulate_cached(Path(__file__).parent / "files" / "late_contact_gear4.toml")
+    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
+    cfg = load_service_config(default_config_dir() / "service.toml")
+    period = cfg.config.loop.period_s
+
+    def contacts(coasting: bool, threshold: float) -> list[float]:
+        pipe = load_runtime(cfg).pipeline("hybrid")
+
+        def on_tick(t: float, out) -> None:
+            if coasting:
+                pipe.observer.discard_stay()
+
+        old = observer_mod.IMPACT_ENGINE_NM
+        observer_mod.IMPACT_ENGINE_NM = threshold
+        try:
+            rows = replay_frames(log, pipe, period, on_tick=on_tick, bulk_decode=False).rows
+        finally:
+            observer_mod.IMPACT_ENGINE_NM = old
+        return [b[0] for a, b in itertools.pairwise(rows)
+                if a[3] == Mode.BACKLASH and b[3] == Mode.CONTACT]
+
+    assert contacts(True, observer_mod.IMPACT_ENGINE_NM) == contacts(False, math.inf)
+    assert contacts(False, observer_mod.IMPACT_ENGINE_NM) != contacts(False, math.inf)

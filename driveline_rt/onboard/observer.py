@@ -376,8 +376,8 @@ class HybridObserver:
 
     def discard_stay(self) -> None:
         """The loop missed ticks (``EstimationPipeline.coast``): in a backlash stay the engine
-        innovations after a coast are the loop's timing, not an offset; that stay teaches
-        nothing."""
+        innovations after a coast are the loop's timing, not an offset or an impact; that stay
+        teaches nothing and the impact check stays off in it."""
         if self.mode == _BACKLASH:
             self._bias_void = True
 
@@ -621,10 +621,11 @@ class HybridObserver:
                     stuck = self._stuck_f = 0.0
                 # The impact check (h: θ̇_b, the direction of travel). Only past the middle of
                 # the gap: a model that left its stop early sees the truth leave it later, a
-                # jolt of the engine of the same sign (seed 2026 case_0016).
+                # jolt of the engine of the same sign (seed 2026 case_0016). Not in a stay the
+                # loop coasted over (discard_stay): its engine innovations are the loop's timing.
                 impact = False
                 n = self._imp_n
-                if self._bl_run >= IMPACT_MIN_TICKS and n >= 3:
+                if self._bl_run >= IMPACT_MIN_TICKS and n >= 3 and not self._bias_void:
                     step = err - self._imp_sum / n
                     if (step * h > 0.0 and err * h > 0.0 and x3 * h > 0.0
                             and not -IMPACT_ENGINE_NM < step < IMPACT_ENGINE_NM):
