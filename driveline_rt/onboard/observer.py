@@ -339,14 +339,9 @@ class HybridObserver:
         # declares contact a little after the truth, whose torque is in its last innovations
         self._bias_last: deque[float] = deque()
         self._bias_void = False  # the loop missed ticks in this stay: it teaches nothing
-        # this stay's engine innovation as an engine torque error, low-passed (STUCK_TIME_S)
-        self._stuck_f = 0.0
         self._stuck_a = table.period_s / STUCK_TIME_S
         self._stuck_du = STUCK_STEADY_NM_S * table.period_s
-        # the impact check: this stay's engine torque error so far, and its run of steps
-        self._imp_sum = 0.0
-        self._imp_n = 0
-        self._imp_run = 0
+        self._new_stay()
         self._leave_sign = 0.0  # stop the last contact was left at (±1), 0: none
         self._learn_win = 0  # ticks left in the window after a re-contact
         self._learn_sum = 0.0
@@ -552,10 +547,7 @@ class HybridObserver:
             self._bl_run += 1
             if self.mode == _CONTACT:
                 self._leave_sign = 1.0 if x3 > 0.0 else -1.0
-                self._stuck_f = 0.0
-                self._imp_sum = 0.0
-                self._imp_n = 0
-                self._imp_run = 0
+                self._new_stay()
             if self._learn_win:
                 # back into the backlash before the window ended: the contact was declared
                 # early (a larger backlash); what the filter took out so far says how much
@@ -817,7 +809,13 @@ class HybridObserver:
         self._bias_n = 0
         self._bias_last.clear()
         self._bias_void = False
+        self._new_stay()
+
+    def _new_stay(self) -> None:
+        """A backlash stay begins: the stuck and impact checks start from nothing."""
+        # this stay's engine innovation as an engine torque error, low-passed (STUCK_TIME_S)
         self._stuck_f = 0.0
+        # the impact check: this stay's engine torque error so far, and its run of steps
         self._imp_sum = 0.0
         self._imp_n = 0
         self._imp_run = 0
