@@ -581,12 +581,10 @@ def _first_contact_after(t_s: float, stamps, modes) -> float:
     return next(t for t, m in zip(stamps, modes, strict=True) if t >= t_s and m == Mode.CONTACT)
 
 
-def test_a_model_late_to_the_stop_of_a_smaller_gap_is_put_on_it_by_the_impact(monkeypatch):
-    """The truth's gap is 0.6x the file's: at the tip-in it reaches its stop while the model
-    is still travelling. The engine feels the impact before the model gets there, and the check
-    puts the model on that stop 5 ticks sooner than the model's own relative speed does; the
-    torque in the 0.2 s after the contact is the better for it (1.0 against 3.0 kN m RMS when
-    this was written, of a 6.1 kN m peak)."""
+@pytest.fixture(scope="module")
+def late_contact():
+    """The late-contact scenario (truth backlash 0.6x the file's) as a log, its truth, and a
+    way to replay it through the HRW service's hybrid pipeline."""
     from simcache import simulate_cached
 
     from driveline_rt.offline.replay import replay_frames
@@ -596,14 +594,32 @@ def test_a_model_late_to_the_stop_of_a_smaller_gap_is_put_on_it_by_the_impact(mo
 
     _, trace, frames = simulate_cached(Path(__file__).parent / "files" / "late_contact_gear4.toml")
     log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
-    gap = trace.in_backlash.astype(bool)
-    entries = trace.t_s[np.flatnonzero(gap[:-1] & ~gap[1:]) + 1]
-    t_contact = float(entries[entries > 5.0][0])  # the tip-in's, after a stay of a second
     cfg = load_service_config(default_config_dir() / "service.toml")
     period = cfg.config.loop.period_s
 
+    def replay(on_pipeline=None, **kw) -> list[tuple]:
+        pipe = load_runtime(cfg).pipeline("hybrid")
+        if on_pipeline is not None:
+            kw["on_tick"] = on_pipeline(pipe)
+        return replay_frames(log, pipe, period, **kw).rows
+
+    return trace, period, replay
+
+
+def test_a_model_late_to_the_stop_of_a_smaller_gap_is_put_on_it_by_the_impact(monkeypatch,
+                                                                            late_contact):
+    """The truth's gap is 0.6x the file's: at the tip-in it reaches its stop while the model
+    is still travelling. The engine feels the impact before the model gets there, and the check
+    puts the model on that stop 5 ticks sooner than the model's own relative speed does; the
+    torque in the 0.2 s after the contact is the better for it (1.0 against 3.0 kN m RMS when
+    this was written, of a 6.1 kN m peak)."""
+    trace, period, replay = late_contact
+    gap = trace.in_backlash.astype(bool)
+    entries = trace.t_s[np.flatnonzero(gap[:-1] & ~gap[1:]) + 1]
+    t_contact = float(entries[entries > 5.0][0])  # the tip-in's, after a stay of a second
+
     def run() -> tuple[float, float]:
-        rows = replay_frames(log, load_runtime(cfg).pipeline("hybrid"), period).rows
+        rows = replay()
         stamps = [r[0] for r in rows]
         t_model = _first_contact_after(t_contact - 0.2, stamps, [r[3] for r in rows])
         win = [(r[1], np.interp(r[0], trace.t_s, trace.shaft_torque_nm)) for r in rows
@@ -617,36 +633,21 @@ def test_a_model_late_to_the_stop_of_a_smaller_gap_is_put_on_it_by_the_impact(mo
     assert rms_with < 0.6 * rms_without
 
 
-def test_no_impact_is_read_from_a_stay_the_loop_coasted_over():
+def test_no_impact_is_read_from_a_stay_the_loop_coasted_over(monkeypatch, late_contact):
     """After missed ticks the engine innovations are the loop's timing: in a stay the service
     coasted over (``discard_stay``) the model arrives on its own, as without the check."""
-    from simcache import simulate_cached
+    _, _, replay = late_contact
 
-    from driveline_rt.offline.replay import replay_frames
-    from driveline_rt.offline.simulate import LOG_EPOCH_S
-    from driveline_rt.onboard.pipeline import load_runtime
-    from driveline_rt.service_config import default_config_dir, load_service_config
+    def contacts(coasting: bool) -> list[float]:
+        def discarding(pipe):
+            return lambda t, out: pipe.observer.discard_stay()
 
-    _, _, frames = simulate_cached(Path(__file__).parent / "files" / "late_contact_gear4.toml")
-    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
-    cfg = load_service_config(default_config_dir() / "service.toml")
-    period = cfg.config.loop.period_s
-
-    def contacts(coasting: bool, threshold: float) -> list[float]:
-        pipe = load_runtime(cfg).pipeline("hybrid")
-
-        def on_tick(t: float, out) -> None:
-            if coasting:
-                pipe.observer.discard_stay()
-
-        old = observer_mod.IMPACT_ENGINE_NM
-        observer_mod.IMPACT_ENGINE_NM = threshold
-        try:
-            rows = replay_frames(log, pipe, period, on_tick=on_tick, bulk_decode=False).rows
-        finally:
-            observer_mod.IMPACT_ENGINE_NM = old
+        rows = replay(discarding if coasting else None, bulk_decode=False)
         return [b[0] for a, b in itertools.pairwise(rows)
                 if a[3] == Mode.BACKLASH and b[3] == Mode.CONTACT]
 
-    assert contacts(True, observer_mod.IMPACT_ENGINE_NM) == contacts(False, math.inf)
-    assert contacts(False, observer_mod.IMPACT_ENGINE_NM) != contacts(False, math.inf)
+    with_check, coasted = contacts(False), contacts(True)
+    monkeypatch.setattr(observer_mod, "IMPACT_ENGINE_NM", math.inf)
+    without_check = contacts(False)
+    assert coasted == without_check
+    assert with_check != without_check
