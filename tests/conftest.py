@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from judging import UNJUDGED_RERUNS, Unjudged
 
 #: The SocketCAN interface of the ``vcan`` tests (scripts/run-vcan-tests brings it up).
 VCAN_CHANNEL = os.environ.get("DRIVELINE_VCAN", "vcan0")
@@ -34,6 +35,13 @@ def _vcan_is_there(request: pytest.FixtureRequest) -> None:
                     "scripts/run-vcan-tests")
     bus.shutdown()
     _vcan_checked.append(True)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    # A starved live run that could not be judged is run again (judging.py); nothing else is.
+    for item in items:
+        if item.get_closest_marker("vcan") is not None:
+            item.add_marker(pytest.mark.flaky(reruns=UNJUDGED_RERUNS, only_rerun=[Unjudged]))
 
 
 @pytest.fixture(scope="session")

@@ -20,6 +20,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from judging import require
 from simcache import simulate_cached
 
 from driveline_rt.can.dbc import load_database
@@ -260,7 +261,7 @@ def _valid_at_the_end(rows: list[dict], n: int) -> float:
     (after it every input goes stale and the outputs rightly invalid; on a slow machine a peer
     that falls behind makes inputs stale too, and an estimate then rightly says so)."""
     fresh = [r for r in rows if r["_fresh"]]
-    assert len(fresh) >= n, (f"only {len(fresh)} of {len(rows)} estimates made from fresh "
+    require(len(fresh) >= n, f"only {len(fresh)} of {len(rows)} estimates made from fresh "
                              f"inputs; the others by cause "
                              f"{_by_cause(r for r in rows if not r['_fresh'])}")
     valid = _valid(fresh)
@@ -341,7 +342,7 @@ def test_vcan_silent_engine_ecu_makes_outputs_invalid_naming_it_then_valid_again
     c = counters(result["log"])
     # enough estimates to judge (a loop starved by a busy machine skips ticks: it publishes one
     # per tick that ran, and the judging below is on the ones made from fresh inputs)
-    assert len(rows) > 100
+    require(len(rows) > 100, f"only {len(rows)} estimates")
     engine = InputFlag.ENGINE_SPEED | InputFlag.ENGINE_TORQUE
     # (before the first frames and after the log every input is stale: look in between)
     first_valid, last_valid = np.flatnonzero(valid)[[0, -1]]
@@ -351,7 +352,8 @@ def test_vcan_silent_engine_ecu_makes_outputs_invalid_naming_it_then_valid_again
     assert all(rows[i]["EstShaftTorque"] > 1e5 for i in named), "torque sent as not available"
     # valid again once the engine ECU is back (judged where the inputs were fresh and settled)
     back = [r for r in rows[named[-1] + 1:] if r["_fresh"]]
-    assert len(back) >= 50 and _valid(back).mean() > 0.9, (
+    require(len(back) >= 50, f"only {len(back)} fresh estimates after the engine ECU is back")
+    assert _valid(back).mean() > 0.9, (
         f"valid again once the engine ECU is back: {len(back)} fresh estimates after it, "
         f"invalid ones by cause {_why_invalid(rows[named[-1] + 1:])}")
     assert valid[: named[0]].any()
@@ -489,13 +491,19 @@ def test_vcan_interface_down_then_up_no_crash_invalid_while_down_resumes(
     def n_valid(since: float = 0.0) -> int:
         return int(_valid(mon.est1_rows(since=since)).sum())
 
+    def n_fresh(since: float = 0.0) -> int:
+        return sum(1 for r in mon.est1_rows(since=since) if r["_fresh"])
+
     try:
         with _session(tmp_path, db, startup_timeout_s) as (service, mon, result):
             th = threading.Thread(target=ecu_run, daemon=True)
             th.start()
             mon.wait_for(lambda: n_valid() >= 50 or not th.is_alive(), startup_timeout_s / 5,
                          "50 valid estimates")
-            assert th.is_alive(), "no 50 valid estimates while the ECU played its scenario"
+            if not th.is_alive():
+                require(n_fresh() >= 50, f"only {n_fresh()} estimates from fresh inputs "
+                                         "while the ECU played its scenario")
+                raise AssertionError("no 50 valid estimates while the ECU played its scenario")
             t_down = time.monotonic()
             _ip("down")
             try:
@@ -509,8 +517,8 @@ def test_vcan_interface_down_then_up_no_crash_invalid_while_down_resumes(
             finally:
                 _ip("up")
             t_up = time.monotonic()
-            mon.wait_for(lambda: n_valid(since=t_up) >= 150 or not th.is_alive(),
-                         startup_timeout_s / 5, "valid estimates after the link came back")
+            mon.wait_for(lambda: n_fresh(since=t_up) >= 150 or not th.is_alive(),
+                         startup_timeout_s / 5, "fresh estimates after the link came back")
             stop.set()
             th.join(startup_timeout_s / 5)
     finally:
@@ -524,8 +532,7 @@ def test_vcan_interface_down_then_up_no_crash_invalid_while_down_resumes(
     before = _valid(mon.est1_rows(until=t_down))
     after = mon.est1_rows(since=t_up)
     assert before.any()
-    assert _valid(after).sum() >= 150
-    _assert_valid_at_the_end(after, 100, "valid again without a restart", result)
+    _assert_valid_at_the_end(after, 150, "valid again without a restart", result)
     # while down nothing can be sent (DRV_EST1 included), so the service's own counters lines
     # tell: engine and wheel speed fresh, then stale while down, then fresh again
     stale = [int(m, 16) & speeds for m in re.findall(r"stale=(0x[0-9A-Fa-f]+)", log)]

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import can
 import pytest
+from judging import longest_fresh_stretch_s, require
 
 from driveline_rt.can.address_claim import CLAIM_WAIT_S, J1939Name
 from driveline_rt.can.dbc import load_database
@@ -156,6 +157,28 @@ def _session(tmp_path: Path, db) -> tuple[list, str, dict]:
     return list(CanLogReader(rec)), text, marks
 
 
+#: The inputs a valid estimate needs and how old each may be on the bus (the config's timeouts
+#: less two ticks), and how long gear 8 settles after they were stale (loop.settle_periods of
+#: its first mode, plus two ticks).
+_REQUIRED = {(0xF004, 0x00): 0.08, (0xFE6E, 0x0B): 0.08, (0xF002, 0x03): 0.08,
+             (0xF005, 0x03): 0.48}
+_SETTLE_S = 0.34
+
+
+def _valid_again(rows, frames, t0: float, t1: float, what: str) -> None:
+    """Some DRV_EST1 in (t0, t1) is valid, if the sim-ecu's inputs were on time there for
+    long enough to settle in (a starved guest's sim-ecu falls behind for seconds)."""
+    after = [(round(t - t0, 3), r["EstValid"], r["InvalidInputs"]) for t, r in rows
+             if t0 < t < t1]
+    if any(v == 1 for _, v, _ in after):
+        return
+    stretch = longest_fresh_stretch_s(frames, t0, t1, _REQUIRED)
+    require(stretch > _SETTLE_S + 0.1,
+            f"{what}: the inputs were on time for {stretch:.2f} s at most in {t1 - t0:.1f} s")
+    raise AssertionError(f"not valid again {what} in {t1 - t0:.1f} s, with the inputs on time "
+                         f"for {stretch:.2f} s: {after[::20]}")
+
+
 def _is_drv(f) -> bool:
     return (f.can_id >> 8) & 0xFFF0 == 0xFF40
 
@@ -216,10 +239,7 @@ def test_vcan_address_claim_request_conflicts_and_a_second_sender(tmp_path):
                   and int.from_bytes(f.data, "little") == INTRUDER_NAME]
     assert len(intrusions) == 8
     c0, c1 = intrusions[0], intrusions[-1]
-    after = [(round(t - s1, 3), r["EstValid"], r["InvalidInputs"]) for t, r in rows
-             if s1 + 0.5 < t < c0]
-    assert any(v == 1 for _, v, _ in after), \
-        f"not valid again before {c0 - s1:.1f} s: {after[::20]}"
+    _valid_again(rows, frames, s1 + 0.5, c0, "after the second sender")
     # 4. a node claims 0x00 with another NAME: the engine's inputs are invalid while it lasts
     during = [r for t, r in rows if c0 + 0.1 <= t <= c1]
     assert during and all(r["EstValid"] == 0 and r["InvalidInputs"] & 3 == 3 for r in during)
@@ -229,10 +249,7 @@ def test_vcan_address_claim_request_conflicts_and_a_second_sender(tmp_path):
     # 5. a higher-priority claim for 0x2A: Cannot Claim, no DRV_* from 0x2A 250 ms after it
     lost = next(f.t_s for f in frames if f.can_id & 0x03FFFFFF == 0x00EEFF00 | OUR_SA
                 and int.from_bytes(f.data, "little") == WINNER_NAME)
-    after = [(round(t - c1, 3), r["EstValid"], r["InvalidInputs"]) for t, r in rows
-             if c1 + 0.5 < t < lost]
-    assert any(v == 1 for _, v, _ in after), \
-        f"not valid again before {lost - c1:.1f} s: {after[::20]}"
+    _valid_again(rows, frames, c1 + 0.5, lost, "after the address conflict")
     late = [f.t_s - lost for f in ours if _is_drv(f) and f.t_s > lost + CLAIM_WAIT_S]
     assert not late, f"DRV_* frames from 0x2A up to {max(late):.3f} s after losing it"
     assert any(f.can_id & 0x03FFFFFF == 0x00EEFFFE and f.t_s > lost

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from judging import require, tick_times
 from simcache import simulate_cached
 
 from driveline_rt.can.dbc import load_database
@@ -153,8 +154,15 @@ def _decode_recording(path: Path, first_input_id: int | None = None):
     return rows, statuses
 
 
+def _delays_ms(rows) -> str:
+    """For the record: how long after its tick's deadline each DRV_EST1 reached the bus."""
+    t = np.array([r[0] for r in rows])
+    p50, p90, p99 = np.percentile((t - tick_times(t)) * 1e3, [50, 90, 99])
+    return f"DRV_EST1 on the bus {p50:.1f} / {p90:.1f} / {p99:.1f} ms (p50/p90/p99) after its tick"
+
+
 def _estimates(rows, t_shift: float) -> dict[str, np.ndarray]:
-    t = np.array([r[0] - t_shift for r in rows])
+    t = tick_times(np.array([r[0] for r in rows])) - t_shift
     valid = np.array([r[1]["EstValid"] == 1 for r in rows])
     torque = np.where(valid, [r[1]["EstShaftTorque"] for r in rows], np.nan)
     slope = np.where(valid, [r[1]["EstRoadSlope"] for r in rows], np.nan)
@@ -306,8 +314,10 @@ def test_sim_ecu_to_service_to_candump_matches_the_truth(tmp_path, startup_timeo
     write_candump_log(log, (f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames))
     offline, _ = _offline_figures(log, _truth_dict(trace))
     print(f"live on {CHANNEL}, {fresh[ticks].mean():.0%} of the ticks with fresh inputs: {live}"
-          f"\nlive, all ticks: {live_all}\noffline: {offline}\ncandump dropped {dump_dropped}")
-    assert fresh[ticks].mean() > 0.25, "too few ticks with fresh inputs to judge accuracy"
+          f"\nlive, all ticks: {live_all}\noffline: {offline}\ncandump dropped {dump_dropped}"
+          f"; {_delays_ms(rows)}")
+    require(fresh[ticks].mean() > 0.25,
+            f"only {fresh[ticks].mean():.0%} of the ticks with fresh inputs to judge accuracy")
     assert live["valid_fraction"] > 0.9, _why_invalid(rows, fresh, err)
     # the same accuracy as offline, give or take what live timing costs
     assert live["torque_rms_pct_of_peak"] <= 1.5 * offline["torque_rms_pct_of_peak"] + 1.0
@@ -337,8 +347,9 @@ def test_canplayer_replay_of_a_simulated_log_gives_what_offline_replay_gives(tmp
     offline_fig, offline = _offline_figures(log, _truth_dict(trace))
     live_fig = evaluate({k: v[fresh] for k, v in live.items()}, _truth_dict(trace))
     print(f"live, {fresh[ticks].mean():.0%} of the ticks with fresh inputs: {live_fig}"
-          f"\noffline: {offline_fig}\ncandump dropped {dump_dropped}")
-    assert fresh[ticks].mean() > 0.25, "too few ticks with fresh inputs to judge accuracy"
+          f"\noffline: {offline_fig}\ncandump dropped {dump_dropped}; {_delays_ms(rows)}")
+    require(fresh[ticks].mean() > 0.25,
+            f"only {fresh[ticks].mean():.0%} of the ticks with fresh inputs to judge accuracy")
     assert live_fig["valid_fraction"] > 0.9, _why_invalid(rows, fresh, err)
     assert live_fig["torque_rms_pct_of_peak"] <= 1.5 * offline_fig["torque_rms_pct_of_peak"] + 1.0
     # the two estimate series agree where both are valid (after aligning on the truth)
@@ -381,7 +392,8 @@ def test_real_truck_log_replays_without_errors_valid_only_while_a_gear_is_engage
     steady = (t > 12.0) & (t < 28.0)
     print(f"real truck: {fresh[steady].mean():.0%} of the steady ticks with fresh inputs, "
           f"{valid[steady & fresh].mean():.1%} of those valid; candump dropped {dump_dropped}")
-    assert fresh[steady].mean() > 0.25, "too few ticks with fresh inputs to judge"
+    require(fresh[steady].mean() > 0.25,
+            f"only {fresh[steady].mean():.0%} of the steady ticks with fresh inputs to judge")
     assert valid[steady & fresh].mean() > 0.95, (
         f"valid in gear 4 with the converter locked: {_why_invalid(rows, fresh & steady, err)}")
 
