@@ -152,35 +152,61 @@ def real_truck(log_path: Path = REAL_TRUCK_LOG, window_s: float = 1.0,
     """The recorded truck (no truth): over the valid ticks (the service publishes only with the
     converter locked), the band the slope estimate spans (max − min, % grade) and the largest
     standard deviation of the torque estimate over ``window_s`` windows in which the engine
-    torque is steady (its standard deviation below ``steady_torque_share`` of the reference)."""
+    torque is steady (its standard deviation below ``steady_torque_share`` of the reference).
+
+    Beside it, for the same windows, the standard deviation of the shaft torque that the
+    engine's own balance implies, i (u − b ω_e − J ω̇_e) with the vehicle file's engine-side
+    inertia J and loss b: no stiffness and no wheel speed in it. The truck's engine speed rings
+    at about 4 Hz at a steady engine torque, so this is what the shaft torque swings by if the
+    file's inertia is right, whatever an observer makes of it."""
     cfg = load_service_config(REAL_TRUCK_SERVICE)
     rt = load_runtime(cfg)
     pipe = rt.pipeline()
-    ticks: list[tuple[float, float, float, bool, float, float]] = []
+    ticks: list[tuple[float, ...]] = []
     inp = pipe.inputs
 
     def on_tick(t_s: float, out) -> None:
         ticks.append((t_s, out.shaft_torque_nm, out.road_slope_rad, out.valid,
-                      inp.engine_torque_nm, getattr(out, "ratio_error_est", math.nan)))
+                      inp.engine_torque_nm, getattr(out, "ratio_error_est", math.nan),
+                      inp.engine_speed_rad_s, inp.gear))
 
     replay_frames(CanLogReader(log_path), pipe, cfg.config.loop.period_s, keep_rows=False,
                   on_tick=on_tick)
-    t, torque, slope, valid, u, eps = (np.asarray(c, dtype=float) for c in zip(*ticks,
-                                                                              strict=True))
+    t, torque, slope, valid, u, eps, w_e, gear = (np.asarray(c, dtype=float)
+                                                  for c in zip(*ticks, strict=True))
     ok = valid.astype(bool)
     grade = 100.0 * np.tan(slope[ok])
     ref = float(np.nanmax(np.abs(u)))  # a scale for "steady"; the reference torque is ~1.1 kN m
-    stds = []
+    implied = _engine_side_torque(rt.table, t, u, w_e, gear)
+    stds, implied_stds = [], []
     for a in np.arange(t[0], t[-1] - window_s, window_s / 2):
         m = ok & (t >= a) & (t < a + window_s)
         if m.sum() >= 0.9 * window_s / cfg.config.loop.period_s and \
                 np.std(u[m]) < steady_torque_share * ref:
             stds.append(float(np.std(torque[m])))
+            implied_stds.append(float(np.nanstd(implied[m])))
     return {"valid_share": float(ok.mean()), "slope_band_pct_grade": float(np.ptp(grade)),
             "slope_min_pct_grade": float(grade.min()), "slope_max_pct_grade": float(grade.max()),
             "steady_windows": len(stds),
             "steady_torque_std_max_nm": max(stds) if stds else math.nan,
+            "steady_engine_side_std_max_nm": max(implied_stds) if implied_stds else math.nan,
             "ratio_error_est_end": float(eps[-1])}
+
+
+def _engine_side_torque(table, t: np.ndarray, u: np.ndarray, w_e: np.ndarray,
+                        gear: np.ndarray) -> np.ndarray:
+    """i (u − b ω_e − J ω̇_e) per tick, from the engine's held samples: ω̇_e over each new
+    sample's spacing (EEC1 comes every 20 ms, so every other tick holds the last one)."""
+    new = np.flatnonzero(np.diff(w_e, prepend=np.nan) != 0.0)
+    dw = np.full_like(w_e, np.nan)
+    dw[new[1:]] = np.diff(w_e[new]) / np.diff(t[new])
+    dw = np.interp(t, t[new[1:]], dw[new[1:]])
+    out = np.full_like(u, np.nan)
+    for g in np.unique(gear[gear > 0]).astype(int):
+        p = table.gear(g).two_mass
+        m = gear == g
+        out[m] = p.i_total * (u[m] - p.b_total * w_e[m] - p.j_engine_side * dw[m])
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
