@@ -183,6 +183,33 @@ def _offline_figures(log: Path, truth: dict) -> dict:
     return evaluate(est, truth), est
 
 
+def _replayed_as_recorded(inputs, est1_t: np.ndarray, fresh: np.ndarray, t_shift: float,
+                          config: Path = CONFIG_DIR / "service.toml") -> dict[str, np.ndarray]:
+    """The frames as the bus carried them (``inputs``, recorded by candump), replayed offline
+    on the live loop's own deadlines, for the ticks that were ``fresh`` live: what the service
+    should have said from what it was given. A starved guest's peers send late and in bursts;
+    the nominal log's offline replay knows nothing of that, this one has the same inputs."""
+    period_s = 0.01
+    deadlines = tick_times(est1_t, period_s)
+    # the offline ticks fall on whole multiples of the period: move the frames so that the
+    # live deadlines do too
+    phase = float(np.mod(deadlines[0], period_s))
+    rt = load_runtime(load_service_config(config))
+    frames = [f._replace(t_s=f.t_s - phase) for f in inputs]
+    rows = replay_frames(frames, rt.pipeline(), period_s).rows
+    # (the rows' times count from the whole second of the first frame)
+    t = np.array([r[0] for r in rows]) + np.floor(frames[0].t_s) + phase
+    live_fresh = dict(zip(np.round((deadlines - phase) / period_s).astype(np.int64), fresh,
+                          strict=True))
+    keep = np.array([live_fresh.get(k, False)
+                     for k in np.round((t - phase) / period_s).astype(np.int64)], dtype=bool)
+    est = {"t_s": t - t_shift, "shaft_torque_nm": np.array([r[1] for r in rows]),
+           "road_slope_rad": np.array([r[2] for r in rows]),
+           "mode": np.array([r[3] for r in rows], dtype=float),
+           "valid": np.array([r[4] for r in rows], dtype=float)}
+    return {k: v[keep] for k, v in est.items()}
+
+
 def _truth_dict(trace) -> dict:
     return {"t_s": trace.t_s, "shaft_torque_nm": trace.shaft_torque_nm,
             "road_slope_rad": trace.road_slope_rad,
@@ -313,14 +340,18 @@ def test_sim_ecu_to_service_to_candump_matches_the_truth(tmp_path, startup_timeo
     log = tmp_path / "same.log"
     write_candump_log(log, (f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames))
     offline, _ = _offline_figures(log, _truth_dict(trace))
+    as_sent = evaluate(_replayed_as_recorded(inputs, np.array([r[0] for r in rows]), fresh,
+                                             wall0), truth)
     print(f"live on {CHANNEL}, {fresh[ticks].mean():.0%} of the ticks with fresh inputs: {live}"
-          f"\nlive, all ticks: {live_all}\noffline: {offline}\ncandump dropped {dump_dropped}"
+          f"\nlive, all ticks: {live_all}\noffline, the frames as recorded: {as_sent}"
+          f"\noffline, the nominal log: {offline}\ncandump dropped {dump_dropped}"
           f"; {_delays_ms(rows)}")
     require(fresh[ticks].mean() > 0.25,
             f"only {fresh[ticks].mean():.0%} of the ticks with fresh inputs to judge accuracy")
     assert live["valid_fraction"] > 0.9, _why_invalid(rows, fresh, err)
-    # the same accuracy as offline, give or take what live timing costs
-    assert live["torque_rms_pct_of_peak"] <= 1.5 * offline["torque_rms_pct_of_peak"] + 1.0
+    # the accuracy of the same frames replayed offline on the same ticks, give or take what
+    # the loop's own timing costs (what the peers' timing costs is in both)
+    assert live["torque_rms_pct_of_peak"] <= 1.5 * as_sent["torque_rms_pct_of_peak"] + 1.0
 
 
 def test_canplayer_replay_of_a_simulated_log_gives_what_offline_replay_gives(tmp_path,
@@ -344,16 +375,20 @@ def test_canplayer_replay_of_a_simulated_log_gives_what_offline_replay_gives(tmp
     fresh = _fresh(np.array([r[0] for r in rows]), inputs, frames, origin,
                    window_s=_settle_window_s(CONFIG_DIR / "service.toml", 4))
     ticks = (live["t_s"] >= 2.0) & (live["t_s"] <= trace.t_s[-1])
-    offline_fig, offline = _offline_figures(log, _truth_dict(trace))
+    offline_fig, _ = _offline_figures(log, _truth_dict(trace))
+    as_sent = _replayed_as_recorded(inputs, np.array([r[0] for r in rows]), fresh, origin)
+    as_sent_fig = evaluate(as_sent, _truth_dict(trace))
     live_fig = evaluate({k: v[fresh] for k, v in live.items()}, _truth_dict(trace))
     print(f"live, {fresh[ticks].mean():.0%} of the ticks with fresh inputs: {live_fig}"
-          f"\noffline: {offline_fig}\ncandump dropped {dump_dropped}; {_delays_ms(rows)}")
+          f"\noffline, the frames as recorded: {as_sent_fig}\noffline, the log: {offline_fig}"
+          f"\ncandump dropped {dump_dropped}; {_delays_ms(rows)}")
     require(fresh[ticks].mean() > 0.25,
             f"only {fresh[ticks].mean():.0%} of the ticks with fresh inputs to judge accuracy")
     assert live_fig["valid_fraction"] > 0.9, _why_invalid(rows, fresh, err)
-    assert live_fig["torque_rms_pct_of_peak"] <= 1.5 * offline_fig["torque_rms_pct_of_peak"] + 1.0
-    # the two estimate series agree where both are valid (after aligning on the truth)
-    both = np.interp(live["t_s"], offline["t_s"], offline["shaft_torque_nm"])
+    assert live_fig["torque_rms_pct_of_peak"] <= 1.5 * as_sent_fig["torque_rms_pct_of_peak"] + 1.0
+    # the two estimate series agree where both are valid: the service says what the offline
+    # pipeline says from the same frames on the same ticks
+    both = np.interp(live["t_s"], as_sent["t_s"], as_sent["shaft_torque_nm"])
     ok = (np.isfinite(live["shaft_torque_nm"]) & np.isfinite(both) & (live["t_s"] > 2.0)
           & fresh)
     peak = offline_fig["torque_peak_nm"]
