@@ -651,3 +651,55 @@ def test_no_impact_is_read_from_a_stay_the_loop_coasted_over(monkeypatch, late_c
     without_check = contacts(False)
     assert coasted == without_check
     assert with_check != without_check
+
+
+def _after_engagements(scenario: str, monkeypatch, gap_hypothesis: bool) -> list[float]:
+    """Torque RMS (N m) over the valid ticks of the second after each engagement of the truth,
+    the scenario replayed through the HRW service's hybrid pipeline."""
+    from simcache import simulate_cached
+
+    from driveline_rt.offline.replay import replay_frames
+    from driveline_rt.offline.simulate import LOG_EPOCH_S
+    from driveline_rt.onboard.pipeline import load_runtime
+    from driveline_rt.service_config import default_config_dir, load_service_config
+
+    monkeypatch.setattr(observer_mod, "GAP_HYPOTHESIS", gap_hypothesis)
+    _, trace, frames = simulate_cached(Path(__file__).parent / "files" / scenario)
+    cfg = load_service_config(default_config_dir() / "service.toml")
+    rows = replay_frames([f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames],
+                         load_runtime(cfg).pipeline("hybrid"), cfg.config.loop.period_s).rows
+    t = np.array([r[0] for r in rows])
+    err = np.array([r[1] for r in rows]) - np.interp(t, trace.t_s, trace.shaft_torque_nm)
+    valid = np.array([bool(r[4]) for r in rows])
+    engaged = trace.driveline_engaged.astype(bool)
+    starts = trace.t_s[np.flatnonzero(~engaged[:-1] & engaged[1:]) + 1]
+    out = []
+    for t0 in starts[np.diff(starts, append=np.inf) > 1.0]:  # a shift's last engagement
+        m = valid & (t > t0) & (t < t0 + 1.0)
+        assert m.sum() > 50, "valid within the second after the engagement"
+        out.append(float(np.sqrt(np.mean(err[m] ** 2))))
+    return out
+
+
+def test_after_a_shift_into_a_wide_gap_the_model_that_fits_the_engine_speeds_goes_on(
+        monkeypatch):
+    """The truth's backlash is 1.86x the file's: after the first shift it still has its gap
+    to cross when the model starts on its stop, and the transient gains wind a twist up that the
+    truth does not have. The model started in the middle of the gap fits the engine speeds
+    better and is kept: 1046 -> 388 N m RMS in the second after it, of an 11.5 kN m peak,
+    when this was written. After the later shifts, onto a truth already near its stop, the
+    start on the stop fits about as well (243 -> 250, 78 -> 85 N m): never worse by more than
+    1 % of the peak."""
+    without = _after_engagements("wide_gap_shifts_gear8.toml", monkeypatch, False)
+    with_gap = _after_engagements("wide_gap_shifts_gear8.toml", monkeypatch, True)
+    assert len(with_gap) == 3
+    assert with_gap[0] < 0.6 * without[0], (with_gap, without)
+    assert all(a <= b + 115.0 for a, b in zip(with_gap, without, strict=True)), (with_gap, without)
+
+
+def test_after_a_shift_onto_a_narrow_gap_the_model_started_on_the_stop_is_kept(monkeypatch):
+    """The truth's backlash is 0.62x the file's and it is on its stop soon after each shift:
+    the start on the stop fits, and the estimate is what it is without the gap hypothesis."""
+    without = _after_engagements("narrow_gap_shifts_gear1.toml", monkeypatch, False)
+    with_gap = _after_engagements("narrow_gap_shifts_gear1.toml", monkeypatch, True)
+    assert with_gap == pytest.approx(without, rel=0.02)

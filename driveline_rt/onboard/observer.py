@@ -19,10 +19,16 @@ Per tick, in filter form (see ``design.gains``):
 3. publish the shaft torque of Eq. (3), ``k (Δθ − θ_b) + c (θ̇_m/i − θ̇_w − θ̇_b)``, which is
    ``c·h(x)`` in contact (``θ̇_b = 0``) and exactly zero in backlash (``θ̇_b = h(x)``);
 4. predict with the mode's exact-ZOH model, keeping ``θ_b`` within ``[−α, α]``.
+
+After a decoupled phase (a shift) the start is a guess: the model starts on the stop of the
+torque's sign, but the truth may still have its gap to cross. For the settling time a second
+model starts in the middle of the gap, and the one whose engine speeds fit better goes on
+(``GAP_HYPOTHESIS``).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 
@@ -106,6 +112,13 @@ IMPACT_ENGINE_NM = 40.0
 IMPACT_SAMPLES = 3
 #: ... after this many ticks of the stay (the step is taken against the stay's mean so far)
 IMPACT_MIN_TICKS = 10
+#: After a decoupled phase, run beside the model on its stop one in the middle of the gap, with
+#: no twist, for the settling time (outputs are invalid then), and keep the one with the smaller
+#: sum of squared engine-speed innovations. Starting on the stop, a truth with a wide gap still
+#: to cross gets a twist of 6-11 kN m wound up by the transient gains (seed 2026, shift cases
+#: without the EEC1 errors: p90 16.0 -> 13.5, 12 cases better and 1 worse; from the far stop
+#: instead the narrow gaps got a clunk the truth never had: 3 worse by up to 1.5 points).
+GAP_HYPOTHESIS = True
 
 
 class _ModeCoeffs:
@@ -246,18 +259,17 @@ class HybridObserver:
     """
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
-    __slots__ = ("_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file",
-                 "_bl_max", "_bl_min", "_bl_run", "_contact_run", "_div_count", "_div_e",
-                 "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a", "_eps_gear",
-                 "_eps_n", "_eps_saved", "_gears", "_imp_n", "_imp_run", "_imp_sum",
-                 "_inv_ratio", "_last_torque", "_learn_sign",
-                 "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
-                 "_res_prev", "_roll", "_settle", "_slip_a", "_slip_f", "_slip_gear",
-                 "_slope_known", "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du",
-                 "_stuck_f", "_torque_at_w", "_tr",
-                 "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev",
-                 "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets", "table",
-                 "x")
+    __slots__ = ("_after_decoupled", "_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_void",
+                 "_bl", "_bl_file", "_bl_max", "_bl_min", "_bl_run", "_contact_run", "_div_count",
+                 "_div_e", "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a",
+                 "_eps_gear", "_eps_n", "_eps_saved", "_gears", "_imp_n", "_imp_run", "_imp_sum",
+                 "_inv_ratio", "_last_torque", "_learn_sign", "_learn_sum", "_learn_win",
+                 "_leave_sign", "_min_ww", "_n_gears", "_need_init", "_r2", "_res_prev", "_roll",
+                 "_settle", "_slip_a", "_slip_f", "_slip_gear", "_slope_known",
+                 "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du", "_stuck_f",
+                 "_torque_at_w", "_tr", "_twin", "_twin_out", "_twin_ticks", "_u_prev", "_u_slow",
+                 "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev", "backlash_learn_rate", "gear",
+                 "hybrid", "mode", "outliers", "resets", "table", "x")
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
@@ -324,6 +336,12 @@ class HybridObserver:
         self._bl_max = backlash_bounds[1] * self._bl_file
         self.backlash_learn_rate = backlash_learn_rate if hybrid else 0.0
         self._tr = 0  # ticks since the last (re-)initialisation (transient gains)
+        # the gap hypothesis after a decoupled phase (GAP_HYPOTHESIS)
+        self._after_decoupled = False
+        self._r2 = 0.0  # squared engine-speed innovations since the twins started
+        self._twin: HybridObserver | None = None
+        self._twin_out = ObserverOutputs()
+        self._twin_ticks = 0
         self._x1_prev = 0.0  # posterior wheel speed of the previous contact tick
         self._e_delay_ticks = table.settings.delays_s[0] / table.period_s
         self._contact_run = 0  # consecutive contact ticks
@@ -434,6 +452,8 @@ class HybridObserver:
         self._slope_known = False
         self._div_count = 0
         self._slip_gear = 0
+        self._twin = None
+        self._after_decoupled = False
 
     # -- the step ----------------------------------------------------------------------------
 
@@ -450,6 +470,7 @@ class HybridObserver:
         u = inp.engine_torque_nm
         if not (inp.valid and _isfinite(we) and _isfinite(ww) and _isfinite(u)):
             self._need_init = True
+            self._twin = None
             self._publish_invalid(out, _INVALID)
             return
         u -= self._beta
@@ -484,12 +505,24 @@ class HybridObserver:
         if not coupled:
             self._track_slope_decoupled(inp, ww)
             self._need_init = True
+            self._after_decoupled = True
+            self._twin = None
             self._publish_invalid(out, _DECOUPLED)
             return
 
+        if self._twin is not None:
+            if self._twin_ticks > 0:
+                self._twin_ticks -= 1
+                self._twin.step(inp, self._twin_out)
+            else:
+                self._end_twin()
         x = self.x
         if self._need_init:
             self._initialise(g, u, we, ww)
+            if self._after_decoupled and self.hybrid and GAP_HYPOTHESIS:
+                self._start_twin(g)
+                self._twin.step(inp, self._twin_out)
+            self._after_decoupled = False
         elif gear != self.gear:
             self._change_gear(g, we)
         self.gear = gear
@@ -578,6 +611,7 @@ class HybridObserver:
             u1 = self._res_prev
             r0 = (we - (c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + c[4] * x4
                         + c[5] * x5 + d[0] * u0 + d[1] * u1)) if e_new else 0.0
+            self._r2 += r0 * r0
             r1 = (ww - (c[6] * x0 + c[7] * x1 + c[8] * x2 + c[9] * x3 + c[10] * x4
                         + c[11] * x5 + d[2] * u0 + d[3] * u1)) if w_new else 0.0
             outlier = False
@@ -810,6 +844,33 @@ class HybridObserver:
         self._bias_last.clear()
         self._bias_void = False
         self._new_stay()
+
+    def _start_twin(self, g: _GearCoeffs) -> None:
+        """The gap hypothesis (GAP_HYPOTHESIS): a copy of this just-initialised observer, in
+        the middle of the gap with no twist and its mode switch free from the first tick (no
+        transient gains, which hold contact)."""
+        twin = object.__new__(HybridObserver)
+        for name in HybridObserver.__slots__:
+            v = getattr(self, name)
+            if name not in ("_gears", "table") and isinstance(v, (list, dict, deque)):
+                v = copy.deepcopy(v)  # the learners' own lists, not the gain table's
+            setattr(twin, name, v)
+        twin._twin = None
+        twin.x[2] = twin.x[3] = 0.0
+        twin._tr = g.n_transient
+        twin._r2 = self._r2 = 0.0
+        self._twin = twin
+        self._twin_out = ObserverOutputs()
+        self._twin_ticks = g.settle_ticks
+
+    def _end_twin(self) -> None:
+        """The settling time is over: go on with the model whose engine speeds fit better."""
+        twin = self._twin
+        self._twin = None
+        if twin is not None and twin._r2 < self._r2:
+            for name in HybridObserver.__slots__:
+                if name not in ("_twin", "_twin_out", "_twin_ticks"):
+                    setattr(self, name, getattr(twin, name))
 
     def _new_stay(self) -> None:
         """A backlash stay begins: the stuck and impact checks start from nothing."""
