@@ -860,14 +860,13 @@ class HybridObserver:
         twin._tr = g.n_transient
         twin._r2 = self._r2 = 0.0
         self._twin = twin
-        self._twin_out = ObserverOutputs()
         self._twin_ticks = g.settle_ticks
 
     def _end_twin(self) -> None:
         """The settling time is over: go on with the model whose engine speeds fit better."""
         twin = self._twin
         self._twin = None
-        if twin is not None and twin._r2 < self._r2:
+        if twin._r2 < self._r2:
             for name in HybridObserver.__slots__:
                 if name not in ("_twin", "_twin_out", "_twin_ticks"):
                     setattr(self, name, getattr(twin, name))
