@@ -17,6 +17,16 @@ import numpy as np
 #: Runs after the first that a vcan test may make when the first could not be judged.
 UNJUDGED_RERUNS = 2
 
+#: The inputs a valid estimate needs, keyed (PGN, pinned source address): EEC1, HRW, ETC1, ETC2,
+#: and how old each may be on the bus when DRV_EST1 goes out (the config's timeouts, less two
+#: ticks: the service stamps a frame when it drains it, which can only make it look younger to
+#: the service than on the bus).
+REQUIRED_MAX_AGE_S = {(0xF004, 0x00): 0.08, (0xFE6E, 0x0B): 0.08, (0xF002, 0x03): 0.08,
+                      (0xF005, 0x03): 0.48}
+#: After its inputs were stale, the observer re-initialises and claims no torque for one period
+#: of the driveline's first mode (``loop.settle_periods``): gear 8's 32 ticks, plus two.
+GEAR8_SETTLE_S = 0.34
+
 
 class Unjudged(Exception):
     """Too little of this live run had its inputs on time to judge the service by."""

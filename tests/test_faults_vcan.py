@@ -20,7 +20,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from judging import require
+from judging import GEAR8_SETTLE_S, REQUIRED_MAX_AGE_S, require
 from simcache import simulate_cached
 
 from driveline_rt.can.dbc import load_database
@@ -142,17 +142,6 @@ def counters(log_text: str) -> dict[str, int]:
     return _numbers([x for x in log_text.splitlines() if "counters:" in x][-1])
 
 
-#: The inputs a valid estimate needs, from their pinned sources, and how old each may be when
-#: DRV_EST1 goes out (the config's timeouts, less two ticks: the service stamps a frame when it
-#: drains it, which can only make it look younger to the service than on the bus).
-_REQUIRED = {(EEC1, 0x00): 0.08, (HRW, 0x0B): 0.08, (ETC1, 0x03): 0.08, (ETC2, 0x03): 0.48}
-
-
-#: After its inputs were stale, the observer re-initialises and claims no torque for one period
-#: of the driveline's first mode (``loop.settle_periods``): gear 8's 32 ticks, plus two.
-SETTLE_S = 0.34
-
-
 class _Monitor:
     """Records DRV_EST1 and DRV_STATUS with python-can (survives the link going down), and the
     required inputs, so that each DRV_EST1 says whether its inputs were fresh on the bus
@@ -169,12 +158,12 @@ class _Monitor:
         self.status = db.get_message_by_name("DRV_STATUS")
         self.rows: list[tuple[float, str, dict]] = []
         self.errors = 0
-        self._last_input = dict.fromkeys(_REQUIRED, -float("inf"))
-        self._fresh_since = dict.fromkeys(_REQUIRED, float("inf"))
+        self._last_input = dict.fromkeys(REQUIRED_MAX_AGE_S, -float("inf"))
+        self._fresh_since = dict.fromkeys(REQUIRED_MAX_AGE_S, float("inf"))
         self._named_invalid_t = -float("inf")  # the last DRV_EST1 with InvalidInputs set
         self._bus = can.Bus(interface="socketcan", channel=CHANNEL, can_filters=[
             {"can_id": p << 8, "can_mask": 0x03FFFF00, "extended": True}
-            for p in (EST1_PGN, STATUS_PGN, *{pgn for pgn, _ in _REQUIRED})])
+            for p in (EST1_PGN, STATUS_PGN, *{pgn for pgn, _ in REQUIRED_MAX_AGE_S})])
         self._stop = threading.Event()
         self._th = threading.Thread(target=self._run, daemon=True)
         self._th.start()
@@ -192,7 +181,7 @@ class _Monitor:
             pgn = pgn_of(m.arbitration_id)
             key = (pgn, m.arbitration_id & 0xFF)
             if key in self._last_input:
-                if m.timestamp - self._last_input[key] > _REQUIRED[key]:
+                if m.timestamp - self._last_input[key] > REQUIRED_MAX_AGE_S[key]:
                     self._fresh_since[key] = m.timestamp  # it was stale until this frame
                 self._last_input[key] = m.timestamp
             elif pgn == EST1_PGN:
@@ -200,9 +189,9 @@ class _Monitor:
                 t = m.timestamp
                 if d["InvalidInputs"]:
                     self._named_invalid_t = t
-                d["_fresh"] = t - self._named_invalid_t >= SETTLE_S and all(
-                    t - self._last_input[k] <= age and t - self._fresh_since[k] >= SETTLE_S
-                    for k, age in _REQUIRED.items())
+                d["_fresh"] = t - self._named_invalid_t >= GEAR8_SETTLE_S and all(
+                    t - self._last_input[k] <= age and t - self._fresh_since[k] >= GEAR8_SETTLE_S
+                    for k, age in REQUIRED_MAX_AGE_S.items())
                 self.rows.append((time.monotonic(), "EST1", d))
             elif pgn == STATUS_PGN:
                 self.rows.append((time.monotonic(), "STATUS",

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import can
 import pytest
-from judging import longest_fresh_stretch_s, require
+from judging import GEAR8_SETTLE_S, REQUIRED_MAX_AGE_S, longest_fresh_stretch_s, require
 
 from driveline_rt.can.address_claim import CLAIM_WAIT_S, J1939Name
 from driveline_rt.can.dbc import load_database
@@ -157,14 +157,6 @@ def _session(tmp_path: Path, db) -> tuple[list, str, dict]:
     return list(CanLogReader(rec)), text, marks
 
 
-#: The inputs a valid estimate needs and how old each may be on the bus (the config's timeouts
-#: less two ticks), and how long gear 8 settles after they were stale (loop.settle_periods of
-#: its first mode, plus two ticks).
-_REQUIRED = {(0xF004, 0x00): 0.08, (0xFE6E, 0x0B): 0.08, (0xF002, 0x03): 0.08,
-             (0xF005, 0x03): 0.48}
-_SETTLE_S = 0.34
-
-
 def _valid_again(rows, frames, t0: float, t1: float, what: str) -> None:
     """Some DRV_EST1 in (t0, t1) is valid, if the sim-ecu's inputs were on time there for
     long enough to settle in (a starved guest's sim-ecu falls behind for seconds)."""
@@ -172,8 +164,8 @@ def _valid_again(rows, frames, t0: float, t1: float, what: str) -> None:
              if t0 < t < t1]
     if any(v == 1 for _, v, _ in after):
         return
-    stretch = longest_fresh_stretch_s(frames, t0, t1, _REQUIRED)
-    require(stretch > _SETTLE_S + 0.1,
+    stretch = longest_fresh_stretch_s(frames, t0, t1, REQUIRED_MAX_AGE_S)
+    require(stretch > GEAR8_SETTLE_S + 0.1,
             f"{what}: the inputs were on time for {stretch:.2f} s at most in {t1 - t0:.1f} s")
     raise AssertionError(f"not valid again {what} in {t1 - t0:.1f} s, with the inputs on time "
                          f"for {stretch:.2f} s: {after[::20]}")

@@ -174,13 +174,17 @@ def _estimates(rows, t_shift: float) -> dict[str, np.ndarray]:
 def _offline_figures(log: Path, truth: dict) -> dict:
     rt = load_runtime(load_service_config(CONFIG_DIR / "service.toml"))
     res = replay_frames(CanLogReader(log), rt.pipeline(), rt.config.config.loop.period_s)
-    rows = res.rows
-    est = {"t_s": np.array([r[0] for r in rows]),
-           "shaft_torque_nm": np.array([r[1] for r in rows]),
-           "road_slope_rad": np.array([r[2] for r in rows]),
-           "mode": np.array([r[3] for r in rows], dtype=float),
-           "valid": np.array([r[4] for r in rows], dtype=float)}
+    est = _columns(res.rows, 0.0)
     return evaluate(est, truth), est
+
+
+def _columns(rows, t_add: float) -> dict[str, np.ndarray]:
+    """An offline replay's rows as evaluate's columns, ``t_add`` added to their times."""
+    return {"t_s": np.array([r[0] for r in rows]) + t_add,
+            "shaft_torque_nm": np.array([r[1] for r in rows]),
+            "road_slope_rad": np.array([r[2] for r in rows]),
+            "mode": np.array([r[3] for r in rows], dtype=float),
+            "valid": np.array([r[4] for r in rows], dtype=float)}
 
 
 def _replayed_as_recorded(inputs, est1_t: np.ndarray, fresh: np.ndarray, t_shift: float,
@@ -189,24 +193,22 @@ def _replayed_as_recorded(inputs, est1_t: np.ndarray, fresh: np.ndarray, t_shift
     on the live loop's own deadlines, for the ticks that were ``fresh`` live: what the service
     should have said from what it was given. A starved guest's peers send late and in bursts;
     the nominal log's offline replay knows nothing of that, this one has the same inputs."""
-    period_s = 0.01
+    rt = load_runtime(load_service_config(config))
+    period_s = rt.config.config.loop.period_s
     deadlines = tick_times(est1_t, period_s)
     # the offline ticks fall on whole multiples of the period: move the frames so that the
     # live deadlines do too
     phase = float(np.mod(deadlines[0], period_s))
-    rt = load_runtime(load_service_config(config))
     frames = [f._replace(t_s=f.t_s - phase) for f in inputs]
-    rows = replay_frames(frames, rt.pipeline(), period_s).rows
     # (the rows' times count from the whole second of the first frame)
-    t = np.array([r[0] for r in rows]) + np.floor(frames[0].t_s) + phase
+    t_add = float(np.floor(frames[0].t_s)) + phase
+    est = _columns(replay_frames(frames, rt.pipeline(), period_s).rows, t_add)
     live_fresh = dict(zip(np.round((deadlines - phase) / period_s).astype(np.int64), fresh,
                           strict=True))
     keep = np.array([live_fresh.get(k, False)
-                     for k in np.round((t - phase) / period_s).astype(np.int64)], dtype=bool)
-    est = {"t_s": t - t_shift, "shaft_torque_nm": np.array([r[1] for r in rows]),
-           "road_slope_rad": np.array([r[2] for r in rows]),
-           "mode": np.array([r[3] for r in rows], dtype=float),
-           "valid": np.array([r[4] for r in rows], dtype=float)}
+                     for k in np.round((est["t_s"] - phase) / period_s).astype(np.int64)],
+                    dtype=bool)
+    est["t_s"] -= t_shift
     return {k: v[keep] for k, v in est.items()}
 
 
