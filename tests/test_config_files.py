@@ -88,3 +88,14 @@ def test_a_gain_table_that_differs_beyond_rounding_is_stale():
 
 def test_every_service_config_and_table_is_covered():
     assert len(SERVICE_CONFIGS) >= 3 and len(TABLES) >= 3
+
+
+@pytest.mark.parametrize("path", SERVICE_CONFIGS, ids=lambda p: p.name)
+def test_only_a_driveline_without_a_converter_claims_through_a_shift(path):
+    """The AMT configs keep the torque claimed through a shift's ramp-down; the recorded
+    automatic (converter lock-up required) does not."""
+    rt = load_runtime(load_service_config(path))
+    automatic = rt.config.config.inputs.torque_converter_lockup.required
+    assert automatic == ("real_truck" in path.name)
+    for kind in ("hybrid", "linear"):
+        assert rt.pipeline(kind).observer._claim_shift is not automatic

@@ -368,15 +368,27 @@ def test_upshifts_give_invalid_windows_not_spikes_and_reinitialise_cleanly(runti
     shifting = state("shift_in_process", 0.0) & state("shift_in_process", 0.03)
     engaged = state("driveline_engaged", 0.0) | state("driveline_engaged", 0.03)
     assert shifting.any()
-    # no torque claimed while the transmission shifts or is disengaged
-    assert not valid[shifting | ~engaged].any()
-    assert np.all(r["mode"][shifting] >= Mode.DECOUPLED)
+    # no torque claimed while disengaged; while the transmission shifts, only before the
+    # driveline opens (the AMT's ramp-down, the old gear still carrying the torque), never
+    # from the opening to the end of the shift (the ramp back up)
+    assert not valid[~engaged].any()
+    peak = np.max(np.abs(trace.shaft_torque_nm))
+    edges = np.diff(shifting.astype(int), prepend=0, append=0)
+    runs = list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+    assert len(runs) == 5  # 1 → 6
+    for a, b in runs:
+        opened = a + int(np.argmax(~engaged[a:b]))
+        assert not engaged[opened]
+        assert not valid[opened:b].any()
+        assert np.all(r["mode"][opened:b][~valid[opened:b]] >= Mode.DECOUPLED)
+        ramp = np.flatnonzero(valid[a:opened]) + a
+        assert len(ramp) > 0
+        assert np.max(np.abs(torque[ramp] - truth[ramp])) < 0.10 * peak
     # every gear held longer than the observer's settling time (one period of its first
     # driveline mode: 1.3 s in gear 1, 1.1 s in gear 2) was estimated again after its shift:
     # re-initialised, and on the truth within a second of each re-engagement
     gears = set(r["gear"][valid].tolist())
     assert set(range(3, 7)) <= gears, gears
-    peak = np.max(np.abs(trace.shaft_torque_nm))
     settled = valid & (_valid_for_s(t, valid) > 1.0)
     err = np.abs(torque[settled] - truth[settled])
     assert settled.sum() > 150 and err.max() < 0.10 * peak

@@ -223,6 +223,75 @@ def test_engaged_during_a_shift_runs_the_filter_but_claims_no_torque():
     assert out.valid and 0.0 < out.shaft_torque_nm < 1.05 * 800.0 * V.total_ratio(5)
 
 
+def _shift_ramp_down(claim_through_shift: bool):
+    """A driveline coupled in gear 4, then ETC1's 'shift in process' with the clutch still
+    closed (an AMT ramping the engine torque down)."""
+    obs = HybridObserver(TABLE, claim_through_shift=claim_through_shift)
+    inp, out = coupled_inputs(4, ww=12.0, torque_nm=800.0), ObserverOutputs()
+    for _ in range(TRANSIENT_TICKS + 20):
+        obs.step(inp, out)
+    assert out.valid
+    inp.coupled, inp.engaged = False, True
+    return obs, inp, out
+
+
+def test_an_amt_keeps_claiming_through_a_shifts_ramp_down_until_the_clutch_opens():
+    """... the torque it would claim with the shift not flagged."""
+    obs, inp, out = _shift_ramp_down(claim_through_shift=True)
+    ref, ref_inp, ref_out = _shift_ramp_down(claim_through_shift=False)
+    ref_inp.coupled = True
+    claimed = []
+    for torque_nm in (800.0, 600.0, 400.0, 200.0):
+        inp.engine_torque_nm = ref_inp.engine_torque_nm = torque_nm
+        for _ in range(5):
+            obs.step(inp, out)
+            ref.step(ref_inp, ref_out)
+            assert out.valid and out.mode == Mode.CONTACT
+            assert out.shaft_torque_nm == ref_out.shaft_torque_nm
+        claimed.append(out.shaft_torque_nm)
+    assert claimed == sorted(claimed, reverse=True)
+    inp.engaged = False  # the clutch opens
+    obs.step(inp, out)
+    assert not out.valid and out.mode == Mode.DECOUPLED
+
+
+def test_a_driveline_with_a_converter_claims_nothing_while_a_shift_is_in_process():
+    obs, inp, out = _shift_ramp_down(claim_through_shift=False)
+    for _ in range(5):
+        obs.step(inp, out)
+        assert not out.valid and math.isnan(out.shaft_torque_nm)
+        assert out.mode == Mode.DECOUPLED
+
+
+def test_an_amts_ramp_back_up_after_the_clutch_closed_is_not_claimed():
+    """Claiming through a shift needs the model to have seen the driveline coupled since it
+    started again: after an engagement the driveline rings while the torque ramps up."""
+    obs, inp, out = _shift_ramp_down(claim_through_shift=True)
+    inp.engaged = False
+    obs.step(inp, out)
+    up = coupled_inputs(5, ww=12.0, torque_nm=800.0)
+    up.coupled, up.engaged = False, True
+    for _ in range(TRANSIENT_TICKS + 30):
+        obs.step(up, out)
+        assert not out.valid and out.mode == Mode.DECOUPLED
+    up.coupled = True
+    obs.step(up, out)
+    assert out.valid
+    up.coupled = False  # the next shift begins: claimed again
+    obs.step(up, out)
+    assert out.valid
+
+
+def test_after_invalid_inputs_a_shift_in_process_is_not_claimed_until_coupled_again():
+    obs, inp, out = _shift_ramp_down(claim_through_shift=True)
+    inp.valid = False
+    obs.step(inp, out)
+    inp.valid = True
+    for _ in range(TRANSIENT_TICKS + 30):
+        obs.step(inp, out)
+        assert not out.valid
+
+
 def _steady_drive(obs, ticks: int, gear: int = 8, ww: float = 20.0, torque_nm: float = 900.0,
                   ratio_error: float = 0.0):
     """Constant speed and torque; the wheel sensor reads ``1 + ratio_error`` times the engine's
@@ -392,6 +461,7 @@ def test_static_estimator_is_engine_torque_times_total_ratio():
 def test_make_estimator_names():
     assert make_estimator("hybrid", TABLE).hybrid
     assert not make_estimator("linear", TABLE).hybrid
+    assert make_estimator("linear", TABLE, claim_through_shift=True)._claim_shift
     with pytest.raises(ValueError, match="unknown observer"):
         make_estimator("ekf", TABLE)
 

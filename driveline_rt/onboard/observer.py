@@ -256,20 +256,30 @@ class HybridObserver:
         from ``u·i``, and the filter needs about one period of the mode to lock on (measured on
         the 1→6 upshift: 72 % of peak worst error with no settling, 7 % after one period).
         Meanwhile the mode is published, the torque is not (``valid`` false).
+    claim_through_shift:
+        An AMT sets ETC1's 'shift in process' as it begins to ramp the engine torque down,
+        with the clutch still closed: the driveline the model has been tracking still carries
+        that torque. With this set, the torque stays claimed until the driveline opens, if
+        the model has seen the driveline coupled since its last (re-)initialisation; the ramp
+        back up after the clutch closed is still not claimed (seed 2026's and 4242's shift
+        cases: claiming it made 10 and 7 cases worse by more than half a point, benchmarks/
+        accuracy.md). Not for a driveline with a torque converter, whose power shifts hand
+        the torque from clutch to clutch while ETC1 still reports the old gear engaged.
     """
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
     __slots__ = ("_after_decoupled", "_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_void",
-                 "_bl", "_bl_file", "_bl_max", "_bl_min", "_bl_run", "_contact_run", "_div_count",
-                 "_div_e", "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a",
-                 "_eps_gear", "_eps_n", "_eps_saved", "_gears", "_imp_n", "_imp_run", "_imp_sum",
-                 "_inv_ratio", "_last_torque", "_learn_sign", "_learn_sum", "_learn_win",
-                 "_leave_sign", "_min_ww", "_n_gears", "_need_init", "_r2", "_res_prev", "_roll",
-                 "_settle", "_slip_a", "_slip_f", "_slip_gear", "_slope_known",
-                 "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du", "_stuck_f",
-                 "_torque_at_w", "_tr", "_twin", "_twin_out", "_twin_ticks", "_u_prev", "_u_slow",
-                 "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev", "backlash_learn_rate", "gear",
-                 "hybrid", "mode", "outliers", "resets", "table", "x")
+                 "_bl", "_bl_file", "_bl_max", "_bl_min", "_bl_run", "_claim_shift",
+                 "_contact_run", "_div_count", "_div_e", "_div_ticks", "_div_w", "_drag",
+                 "_e_delay_ticks", "_eps", "_eps_a", "_eps_gear", "_eps_n", "_eps_saved",
+                 "_gears", "_imp_n", "_imp_run", "_imp_sum", "_inv_ratio", "_last_torque",
+                 "_learn_sign", "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears",
+                 "_need_init", "_r2", "_reengaging", "_res_prev", "_roll", "_settle", "_slip_a",
+                 "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run",
+                 "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out",
+                 "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled",
+                 "_x1_prev", "backlash_learn_rate", "gear", "hybrid", "mode", "outliers",
+                 "resets", "table", "x")
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
@@ -279,8 +289,11 @@ class HybridObserver:
                  settle_periods: float = DEFAULT_SETTLE_PERIODS,
                  ratio_time_s: float = RATIO_TIME_S,
                  backlash_learn_rate: float = BACKLASH_LEARN_RATE,
-                 backlash_bounds: tuple[float, float] = BACKLASH_BOUNDS) -> None:
+                 backlash_bounds: tuple[float, float] = BACKLASH_BOUNDS,
+                 claim_through_shift: bool = False) -> None:
         self.table = table
+        self._claim_shift = claim_through_shift
+        self._reengaging = True  # not seen coupled since the last (re-)initialisation
         self.hybrid = hybrid
         self._gears = tuple(_GearCoeffs(g, table.period_s, settle_periods, ratio_tolerance,
                                         table.settings.wheel_speed_period_s)
@@ -531,6 +544,8 @@ class HybridObserver:
         i_tot = g.i_total
         x0, x1, x2, x3, x4, x5 = x
 
+        if inp.coupled:
+            self._reengaging = False
         if inp.coupled != self._was_coupled:
             self._was_coupled = inp.coupled
             if inp.coupled:
@@ -765,7 +780,7 @@ class HybridObserver:
         settling = self._settle
         if settling:
             self._settle -= 1
-        if settling or not inp.coupled:
+        if settling or not (inp.coupled or (self._claim_shift and not self._reengaging)):
             out.shaft_torque_nm = math.nan
             out.valid = False
             if not inp.coupled:
@@ -835,6 +850,7 @@ class HybridObserver:
         self._need_init = False
         self._div_count = 0
         self._settle = g.settle_ticks
+        self._reengaging = True
         self._tr = 0
         self._contact_run = 0
         self._leave_sign = 0.0
@@ -980,12 +996,11 @@ class StaticEstimator:
 
 
 def make_estimator(kind: str, table: GainTable, *, settle_periods: float = DEFAULT_SETTLE_PERIODS,
-                   ) -> HybridObserver | StaticEstimator:
+                   claim_through_shift: bool = False) -> HybridObserver | StaticEstimator:
     """``hybrid`` (the paper), ``linear`` (contact model only) or ``static``."""
-    if kind == "hybrid":
-        return HybridObserver(table, settle_periods=settle_periods)
-    if kind == "linear":
-        return HybridObserver(table, hybrid=False, settle_periods=settle_periods)
+    if kind in ("hybrid", "linear"):
+        return HybridObserver(table, hybrid=kind == "hybrid", settle_periods=settle_periods,
+                              claim_through_shift=claim_through_shift)
     if kind == "static":
         return StaticEstimator(table)
     raise ValueError(f"unknown observer {kind!r}: expected hybrid, linear or static")

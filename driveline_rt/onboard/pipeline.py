@@ -45,7 +45,8 @@ class EstimationPipeline:
         self.decoder = InputDecoder(db, compiled, wheel_radius_m=table.wheel_radius_m,
                                     sampler=self.sampler)
         self.observer: HybridObserver | StaticEstimator = make_estimator(
-            observer, table, settle_periods=settle_periods)
+            observer, table, settle_periods=settle_periods,
+            claim_through_shift=not self.sampler.has_converter)
         self.inputs = ObserverInputs()
         self.outputs = ObserverOutputs()
         self.feed = self.decoder.feed  # bound once: the per-frame call is the hottest path

@@ -92,6 +92,11 @@ class Sampler:
             torque_in_percent=by_index[ENGINE_TORQUE].percent,
         )
 
+    @property
+    def has_converter(self) -> bool:
+        """The mapping requires the converter lock-up: an automatic, not an AMT."""
+        return self._required[TORQUE_CONVERTER_LOCKUP]
+
     # --- written by the codec -------------------------------------------------------------------
     def update(self, index: int, t_s: float, value: float) -> None:
         if self._fixed[index]:
