@@ -55,6 +55,10 @@ class LoopSection(_Strict):
     # and at least this many periods of the first driveline mode before it claims a torque
     # (observer.HybridObserver)
     settle_periods: float = Field(default=0.0, ge=0.0, le=20.0)
+    # keep the torque claimed while ETC1 says "shift in process" until the driveline opens
+    # (an AMT's ramp-down); unset: yes unless inputs.torque_converter_lockup is required
+    # (an automatic's power shift, or a dual-clutch's, hands the torque between clutches)
+    claim_through_shift: bool | None = None
 
 
 class J1939NameFields(_Strict):

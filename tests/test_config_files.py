@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from driveline_rt.errors import ConfigError
 from driveline_rt.offline.design.table import design_table, dumps_table
 from driveline_rt.onboard.gain_table import DesignSettings
 from driveline_rt.onboard.pipeline import load_runtime
@@ -99,3 +100,28 @@ def test_only_a_driveline_without_a_converter_claims_through_a_shift(path):
     assert automatic == ("real_truck" in path.name)
     for kind in ("hybrid", "linear"):
         assert rt.pipeline(kind).observer._claim_shift is not automatic
+
+
+@pytest.mark.parametrize(("name", "setting"), [("service.toml", False),
+                                               ("service_real_truck.toml", True)])
+def test_loop_claim_through_shift_overrides_what_the_converter_says(tmp_path, name, setting):
+    """A dual-clutch AMT hands the torque between clutches like an automatic: the user can
+    say so (and the other way round)."""
+    text = (CONFIG / name).read_text().replace(
+        "# claim_through_shift = true", f"claim_through_shift = {str(setting).lower()}")
+    for key in ("dbc", "vehicle", "gain_table"):  # the copy names the shipped files
+        text = text.replace(f'{key} = "', f'{key} = "{CONFIG}/', 1)
+    path = tmp_path / name
+    path.write_text(text)
+    rt = load_runtime(load_service_config(path))
+    assert rt.config.config.loop.claim_through_shift is setting
+    assert rt.pipeline().observer._claim_shift is setting
+
+
+def test_loop_claim_through_shift_must_be_a_boolean(tmp_path):
+    text = (CONFIG / "service.toml").read_text().replace(
+        "# claim_through_shift = true", 'claim_through_shift = "sometimes"')
+    path = tmp_path / "service.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"loop\.claim_through_shift"):
+        load_service_config(path)

@@ -39,14 +39,16 @@ class EstimationPipeline:
 
     def __init__(self, db: Database, compiled: CompiledMapping, table: GainTable,
                  observer: str = "hybrid", *,
-                 settle_periods: float = DEFAULT_SETTLE_PERIODS) -> None:
+                 settle_periods: float = DEFAULT_SETTLE_PERIODS,
+                 claim_through_shift: bool | None = None) -> None:
         self.table = table
         self.sampler = Sampler.from_mapping(compiled)
         self.decoder = InputDecoder(db, compiled, wheel_radius_m=table.wheel_radius_m,
                                     sampler=self.sampler)
         self.observer: HybridObserver | StaticEstimator = make_estimator(
             observer, table, settle_periods=settle_periods,
-            claim_through_shift=not self.sampler.has_converter)
+            claim_through_shift=(not self.sampler.has_converter if claim_through_shift is None
+                                 else claim_through_shift))
         self.inputs = ObserverInputs()
         self.outputs = ObserverOutputs()
         self.feed = self.decoder.feed  # bound once: the per-frame call is the hottest path
@@ -118,7 +120,8 @@ class LoadedRuntime:
     def pipeline(self, observer: str | None = None) -> EstimationPipeline:
         loop = self.config.config.loop
         return EstimationPipeline(self.db, self.mapping, self.table, observer or loop.observer,
-                                  settle_periods=loop.settle_periods)
+                                  settle_periods=loop.settle_periods,
+                                  claim_through_shift=loop.claim_through_shift)
 
 
 def load_runtime(cfg: LoadedServiceConfig, *, gain_table: Path | None = None,
