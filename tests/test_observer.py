@@ -147,6 +147,42 @@ def test_non_finite_input_never_yields_a_valid_output(bad):
     assert not out.valid and out.mode == Mode.INVALID
 
 
+@pytest.mark.parametrize("accel_rad_s2", [0.0, 0.3, -0.2])
+def test_the_first_slope_is_the_wheel_side_balance_not_a_level_road(accel_rad_s2):
+    """Wheel speeds before the first estimate (the converter still open, EC1's reference
+    torque not yet there) give the acceleration; the engine torque that holds it on a 5 %
+    grade then says the grade at once."""
+    gear, grade_rad, ww0 = 4, 0.05, 10.0
+    p = TABLE.gear(gear).two_mass
+    i = p.i_total
+    obs, out = HybridObserver(TABLE), ObserverOutputs()
+    roll, drag = TABLE.resistance_roll_nm, TABLE.resistance_drag_nm_s2
+
+    def inputs(t_s: float, coupled: bool) -> ObserverInputs:
+        ww = ww0 + accel_rad_s2 * t_s
+        shaft = (p.slope_gain * grade_rad + p.b_wheel * ww + roll + drag * ww * ww
+                 + p.j_wheel_side * accel_rad_s2)
+        u = (shaft / i + p.b_total * ww * i + p.j_engine_side * i * accel_rad_s2)
+        inp = coupled_inputs(gear, ww=ww, torque_nm=u)
+        inp.coupled = coupled
+        inp.gear = gear if coupled else 0
+        return inp
+
+    t = 0.0
+    while t < 1.2:  # decoupled: the slope is not estimated yet
+        obs.step(inputs(t, False), out)
+        assert math.isnan(out.road_slope_rad)
+        t += TABLE.period_s
+    obs.step(inputs(t, True), out)
+    assert out.road_slope_rad == pytest.approx(grade_rad, abs=0.002)
+
+
+def test_with_no_wheel_speeds_before_it_the_first_slope_is_a_level_road():
+    obs, out = HybridObserver(TABLE), ObserverOutputs()
+    obs.step(coupled_inputs(4, ww=10.0, torque_nm=800.0), out)
+    assert out.road_slope_rad == pytest.approx(0.0, abs=1e-3)
+
+
 def test_reinitialises_from_measurements_when_a_gear_engages_and_keeps_the_slope():
     obs, inp, out = started(gear=4, ww=12.0, torque_nm=800.0)
     obs.x[4] = 0.02  # a slope estimate from before the shift

@@ -119,6 +119,13 @@ IMPACT_MIN_TICKS = 10
 #: without the EEC1 errors: p90 16.0 -> 13.5, 12 cases better and 1 worse; from the far stop
 #: instead the narrow gaps got a clunk the truth never had: 3 worse by up to 1.5 points).
 GAP_HYPOTHESIS = True
+#: The slope the observer starts from when it knows none (at start, after ``reset``) is the
+#: wheel-side balance of that moment, with the wheel acceleration over the last window of
+#: this length (s): starting from a level road, the slope took 3 filter time constants to
+#: converge (3 × 3.2 s on the recorded truck, whose slope ran from 0 to −5 % grade meanwhile).
+SLOPE_START_WINDOW_S = 0.5
+#: ... within the range DRV_EST1 can carry (±0.32 rad)
+SLOPE_START_MAX_RAD = 0.3
 
 
 class _ModeCoeffs:
@@ -268,18 +275,18 @@ class HybridObserver:
     """
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
-    __slots__ = ("_after_decoupled", "_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_void",
-                 "_bl", "_bl_file", "_bl_max", "_bl_min", "_bl_run", "_claim_shift",
-                 "_contact_run", "_div_count", "_div_e", "_div_ticks", "_div_w", "_drag",
-                 "_e_delay_ticks", "_eps", "_eps_a", "_eps_gear", "_eps_n", "_eps_saved",
-                 "_gears", "_imp_n", "_imp_run", "_imp_sum", "_inv_ratio", "_last_torque",
-                 "_learn_sign", "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears",
-                 "_need_init", "_r2", "_reengaging", "_res_prev", "_roll", "_settle", "_slip_a",
-                 "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run",
-                 "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out",
-                 "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled",
-                 "_x1_prev", "backlash_learn_rate", "gear", "hybrid", "mode", "outliers",
-                 "resets", "table", "x")
+    __slots__ = ("_acc_n", "_acc_w", "_acc_w0", "_acc_window", "_after_decoupled", "_beta",
+                 "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file", "_bl_max",
+                 "_bl_min", "_bl_run", "_claim_shift", "_contact_run", "_div_count", "_div_e",
+                 "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a", "_eps_gear",
+                 "_eps_n", "_eps_saved", "_gears", "_imp_n", "_imp_run", "_imp_sum", "_inv_ratio",
+                 "_last_torque", "_learn_sign", "_learn_sum", "_learn_win", "_leave_sign",
+                 "_min_ww", "_n_gears", "_need_init", "_r2", "_reengaging", "_res_prev", "_roll",
+                 "_settle", "_slip_a", "_slip_f", "_slip_gear", "_slope_known",
+                 "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du", "_stuck_f",
+                 "_torque_at_w", "_tr", "_twin", "_twin_out", "_twin_ticks", "_u_prev", "_u_slow",
+                 "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev", "backlash_learn_rate", "gear",
+                 "hybrid", "mode", "outliers", "resets", "table", "x")
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
@@ -317,6 +324,11 @@ class HybridObserver:
         self.outliers = 0  # measurements not used: innovation beyond the divergence bound
         self._need_init = True
         self._slope_known = False
+        # the wheel acceleration of the last completed window (SLOPE_START_WINDOW_S)
+        self._acc_window = max(1, round(SLOPE_START_WINDOW_S / table.period_s))
+        self._acc_n = 0
+        self._acc_w0 = math.nan
+        self._acc_w = math.nan
         self._div_count = 0
         self._last_torque = 0.0
         self._u_prev = 0.0  # inputs held over the last prediction (for the delayed outputs)
@@ -463,6 +475,7 @@ class HybridObserver:
         self.gear = 0
         self._need_init = True
         self._slope_known = False
+        self._acc_w0 = self._acc_w = math.nan
         self._div_count = 0
         self._slip_gear = 0
         self._twin = None
@@ -481,6 +494,17 @@ class HybridObserver:
         we = inp.engine_speed_rad_s
         ww = inp.wheel_speed_rad_s
         u = inp.engine_torque_nm
+        # the wheel acceleration for a starting slope, whatever the other inputs: the first
+        # estimate may come when EC1's reference torque first arrives (every 5 s)
+        self._acc_n += 1
+        if inp.wheel_speed_new and _isfinite(ww):
+            if self._acc_w0 != self._acc_w0:  # NaN: the first wheel speed starts the window
+                self._acc_w0 = ww
+                self._acc_n = 0
+            elif self._acc_n >= self._acc_window:
+                self._acc_w = (ww - self._acc_w0) / (self._acc_n * self.table.period_s)
+                self._acc_w0 = ww
+                self._acc_n = 0
         if not (inp.valid and _isfinite(we) and _isfinite(ww) and _isfinite(u)):
             self._need_init = True
             self._twin = None
@@ -842,7 +866,7 @@ class HybridObserver:
         x[3] = tb
         x[2] = tb + torque / g.k
         if not self._slope_known:
-            x[4] = 0.0
+            x[4] = self._starting_slope(g, u, we, ww)
         x[5] = 0.0
         self._u_prev = u
         self._res_prev = self._resistance(ww)
@@ -860,6 +884,21 @@ class HybridObserver:
         self._bias_last.clear()
         self._bias_void = False
         self._new_stay()
+
+    def _starting_slope(self, g: _GearCoeffs, u: float, we: float, ww: float) -> float:
+        """The slope the wheel-side balance says at this moment, the driveline quasi-static
+        (SLOPE_START_WINDOW_S): both sides accelerate with the wheels, the shaft carries
+        i (u − b ω_e) less the engine side's share of that acceleration. 0 (a level road)
+        until one window of wheel speeds has passed."""
+        a = self._acc_w
+        if not _isfinite(a):
+            return 0.0
+        p = self.table.gear(g.gear).two_mass
+        i = p.i_total
+        push = i * (u - p.b_total * we) + self._resistance(ww) - p.b_wheel * ww
+        slope = (push - (p.j_wheel_side + p.j_engine_side * i * i) * a) / p.slope_gain
+        return SLOPE_START_MAX_RAD if slope > SLOPE_START_MAX_RAD else (
+            -SLOPE_START_MAX_RAD if slope < -SLOPE_START_MAX_RAD else slope)
 
     def _start_twin(self, g: _GearCoeffs) -> None:
         """The gap hypothesis (GAP_HYPOTHESIS): a copy of this just-initialised observer, in
