@@ -495,16 +495,18 @@ class HybridObserver:
         ww = inp.wheel_speed_rad_s
         u = inp.engine_torque_nm
         # the wheel acceleration for a starting slope, whatever the other inputs: the first
-        # estimate may come when EC1's reference torque first arrives (every 5 s)
-        self._acc_n += 1
-        if inp.wheel_speed_new and _isfinite(ww):
-            if self._acc_w0 != self._acc_w0:  # NaN: the first wheel speed starts the window
-                self._acc_w0 = ww
-                self._acc_n = 0
-            elif self._acc_n >= self._acc_window:
-                self._acc_w = (ww - self._acc_w0) / (self._acc_n * self.table.period_s)
-                self._acc_w0 = ww
-                self._acc_n = 0
+        # estimate may come when EC1's reference torque first arrives (every 5 s); only while
+        # no slope is known (``reset`` starts it again), not on every tick of a drive
+        if not self._slope_known:
+            self._acc_n += 1
+            if inp.wheel_speed_new and _isfinite(ww):
+                if self._acc_w0 != self._acc_w0:  # NaN: the first wheel speed starts it
+                    self._acc_w0 = ww
+                    self._acc_n = 0
+                elif self._acc_n >= self._acc_window:
+                    self._acc_w = (ww - self._acc_w0) / (self._acc_n * self.table.period_s)
+                    self._acc_w0 = ww
+                    self._acc_n = 0
         if not (inp.valid and _isfinite(we) and _isfinite(ww) and _isfinite(u)):
             self._need_init = True
             self._twin = None
