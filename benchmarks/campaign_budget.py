@@ -2,10 +2,12 @@
 
 Takes the scenarios ``driveline-rt campaign`` wrote and runs them twice more on a dask
 LocalCluster: without the EEC1 torque errors (``[sensors] torque_bias_pct`` and
-``torque_scale_pct`` set to 0), and without them and with the vehicle file's mass. What the
-figures lose in each step is what that difference costs the observer; what is left is its
-own error on trucks whose backlash, stiffness, rolling radius and tyre slip still differ from
-the file. Prints the ``summarise`` figures of each as JSON (``--json``) or a table.
+``torque_scale_pct`` set to 0), then also with the vehicle file's mass, then with a truth that
+is the vehicle file in everything (its backlash, no rolling-radius or stiffness scale, no tyre
+slip). What the figures lose in each step is what that difference costs the observer. What is
+left in the last is the observer's own error on these manoeuvres with these sensors (their
+noise, rates and jitter stay): the floor no adaptation can take it below. Prints the
+``summarise`` figures of each as JSON (``--json``) or a table.
 
     driveline-rt campaign --n 200 --seed 2026 --out /tmp/c200 --duration 12
     python benchmarks/campaign_budget.py /tmp/c200            # writes /tmp/c200/budget/*
@@ -42,11 +44,17 @@ KEYS = ("hybrid_rms_pct_p50", "hybrid_rms_pct_p90", "hybrid_rms_pct_p95", "hybri
         "linear_rms_pct_p95", "backlash_ratio_p90", "coverage_p05", "slope_rms_pct_grade_p95")
 
 
-def variant(doc: dict, name: str, file_mass_kg: float) -> dict:
+VARIANTS = ("no_eec1_error", "no_eec1_error_file_mass", "truth_is_the_file")
+
+
+def variant(doc: dict, name: str, file_mass_kg: float, file_backlash_half_rad: float) -> dict:
     doc = json.loads(json.dumps(doc))  # a deep copy of plain TOML data
     doc.setdefault("sensors", {}).update(torque_bias_pct=0.0, torque_scale_pct=0.0)
-    if name == "no_eec1_error_file_mass":
+    if name in ("no_eec1_error_file_mass", "truth_is_the_file"):
         doc["mass_kg"] = file_mass_kg
+    if name == "truth_is_the_file":
+        doc.update(backlash_half_rad=file_backlash_half_rad, wheel_radius_scale=1.0,
+                   stiffness_scale=1.0, tyre_slip_stiffness_n=0.0)
     return doc
 
 
@@ -69,15 +77,17 @@ def main(argv: list[str] | None = None) -> int:
                 r[k] = float(v) if v != "" else None
     out = {"as_drawn": summarise(base)}
     with open_client(None, args.workers) as client:
-        for name in ("no_eec1_error", "no_eec1_error_file_mass"):
+        for name in VARIANTS:
             d = args.campaign / "budget" / name / "scenarios"
             d.mkdir(parents=True, exist_ok=True)
             items = []
             for p in scenarios:
                 doc = tomllib.loads(p.read_text(encoding="utf-8"))
-                mass = load_vehicle(ROOT / doc["vehicle"]).vehicle.mass_kg
+                vehicle = load_vehicle(ROOT / doc["vehicle"])
                 q = d / p.name
-                q.write_text(tomli_w.dumps(variant(doc, name, mass)), encoding="utf-8")
+                q.write_text(tomli_w.dumps(variant(doc, name, vehicle.vehicle.mass_kg,
+                                                   vehicle.backlash.half_rad)),
+                             encoding="utf-8")
                 items.append(str(q.resolve()))
             done = run_tasks(client, run_case, items, error_row=_error_rows)
             rows = [r for case in done for r in case["rows"]]
