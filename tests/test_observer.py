@@ -809,3 +809,84 @@ def test_after_a_shift_onto_a_narrow_gap_the_model_started_on_the_stop_is_kept(m
     without = _after_engagements("narrow_gap_shifts_gear1.toml", monkeypatch, False)
     with_gap = _after_engagements("narrow_gap_shifts_gear1.toml", monkeypatch, True)
     assert with_gap == pytest.approx(without, rel=0.02)
+
+
+@pytest.fixture(scope="module")
+def early_contact():
+    """The early-contact scenario (truth backlash 1.78x the file's): its truth, and its
+    replay through the HRW service's hybrid pipeline."""
+    from simcache import simulate_cached
+
+    from driveline_rt.offline.replay import replay_frames
+    from driveline_rt.offline.simulate import LOG_EPOCH_S
+    from driveline_rt.onboard.pipeline import load_runtime
+    from driveline_rt.service_config import default_config_dir, load_service_config
+
+    _, trace, frames = simulate_cached(Path(__file__).parent / "files" / "early_contact_gear5.toml")
+    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
+    cfg = load_service_config(default_config_dir() / "service.toml")
+
+    def replay() -> tuple[list[tuple], float]:  # rows, the learned backlash half-size
+        pipe = load_runtime(cfg).pipeline("hybrid")
+        rows = replay_frames(log, pipe, cfg.config.loop.period_s).rows
+        return rows, pipe.observer.backlash_half_rad_est
+
+    return trace, replay
+
+
+def test_a_model_early_at_its_stop_goes_back_into_the_wider_gap_the_engine_says(
+        monkeypatch, early_contact):
+    """At the tip-in the model reaches the stop of the file's gap while the truth, whose gap is
+    1.78x as wide, still crosses it: the engine runs on free. The check puts the model back
+    into its gap within a few ticks, so it claims less than half the torque it claimed before
+    the truth got there (2.9 against 6.4 kN m when this was written), and its torque over the
+    crossing is the better for it (0.79 against 3.8 kN m RMS over the 0.5 s from the truth's
+    leaving, of a 6.8 kN m peak). The gap it learns is not asserted: 0.090 rad against 0.045
+    without the check, the truth's 0.062 (the second firing overshoots; benchmarks/accuracy.md)."""
+    trace, replay = early_contact
+    gap = trace.in_backlash.astype(bool)
+    leaves = trace.t_s[np.flatnonzero(~gap[:-1] & gap[1:]) + 1]
+    arrives = trace.t_s[np.flatnonzero(gap[:-1] & ~gap[1:]) + 1]
+    t_leave = float(leaves[leaves > 8.0][0])  # the tip-in leaves the negative stop
+    t_arrive = float(arrives[arrives > t_leave][0])
+
+    def run() -> tuple[float, float]:
+        rows, _ = replay()
+        early = [r[1] for r in rows if t_leave <= r[0] < t_arrive and r[4]]
+        win = [(r[1], np.interp(r[0], trace.t_s, trace.shaft_torque_nm)) for r in rows
+               if t_leave <= r[0] < t_leave + 0.5 and r[4]]
+        return max(early), math.sqrt(np.mean([(e - t) ** 2 for e, t in win]))
+
+    claimed_with, rms_with = run()
+    monkeypatch.setattr(observer_mod, "EARLY_MIN_NM", math.inf)
+    claimed_without, rms_without = run()
+    assert claimed_without > 3000.0  # the model on the file's stop, the truth still free
+    assert claimed_with < 0.5 * claimed_without
+    assert rms_with < 0.6 * rms_without
+
+
+@pytest.mark.parametrize("service", ["service.toml", "service_ebc2.toml"])
+@pytest.mark.parametrize("scenario", ["tipin_gear1", "tipin_gear4", "tipin_gear8", "tipin_gear12"])
+def test_the_early_contact_check_leaves_a_contact_the_engine_feels_alone(monkeypatch, scenario,
+                                                                         service):
+    """The shipped tip-ins cross a gap the model knows (the file's, or 1.14x in gear 4): each
+    contact loads the engine as the model says, and the model is never put back into its gap."""
+    from simcache import simulate_cached
+
+    from driveline_rt.offline.replay import replay_frames
+    from driveline_rt.offline.simulate import LOG_EPOCH_S
+    from driveline_rt.onboard.pipeline import load_runtime
+    from driveline_rt.service_config import default_config_dir, load_service_config
+
+    fired = []
+    back = HybridObserver._back_into_gap
+    monkeypatch.setattr(HybridObserver, "_back_into_gap",
+                        lambda self, *a: fired.append(a) or back(self, *a))
+    *_, frames = simulate_cached(default_config_dir() / "scenarios" / f"{scenario}.toml")
+    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
+    cfg = load_service_config(default_config_dir() / service)
+    rows = replay_frames(log, load_runtime(cfg).pipeline("hybrid"), cfg.config.loop.period_s).rows
+    reversals = sum(a[3] == Mode.BACKLASH and b[3] == Mode.CONTACT
+                    for a, b in itertools.pairwise(rows))
+    assert reversals >= 1  # there were contacts to misjudge
+    assert fired == []

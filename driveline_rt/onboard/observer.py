@@ -112,6 +112,27 @@ IMPACT_ENGINE_NM = 40.0
 IMPACT_SAMPLES = 3
 #: ... after this many ticks of the stay (the step is taken against the stay's mean so far)
 IMPACT_MIN_TICKS = 10
+#: A model early at its stop (the truth's gap wider than the model's): the model loads the
+#: engine with its torque, the truth's engine runs on free, and the engine innovation as an
+#: engine torque error is, against the stay's mean, the model's torque · 1/i the wrong way.
+#: EARLY_SAMPLES engine speeds in a row, within EARLY_WINDOW_TICKS of the contact, beyond
+#: EARLY_SHARE of that torque (and EARLY_MIN_NM) put the model back into its gap, which is
+#: then at least as wide as the relative angle it has travelled, and EARLY_MARGIN wider.
+EARLY_SAMPLES = 3
+EARLY_WINDOW_TICKS = 12
+EARLY_SHARE = 0.5
+EARLY_MIN_NM = 60.0
+EARLY_MARGIN = 0.15
+#: ... by at most this share of the vehicle file's backlash per firing: past the truth's stop
+#: the relative angle is twist again, and a clunk's rebound looks free as well
+EARLY_STEP = 0.5
+#: ... after a stay of this many ticks (the rebounds of a clunk are not crossings)
+EARLY_MIN_STAY_TICKS = 10
+#: ... if the stay's mean engine torque error was within BIAS_STAY_MAX_NM (a model in its gap
+#: while the truth pulled on a stop has the shaft torque there: the twin started in the middle
+#: of the gap after a shift); at most this many times in one stay (a model that misfits the
+#: contact itself would go on)
+EARLY_MAX_PER_STAY = 2
 #: After a decoupled phase, run beside the model on its stop one in the middle of the gap, with
 #: no twist, for the settling time (outputs are invalid then), and keep the one with the smaller
 #: sum of squared engine-speed innovations. Starting on the stop, a truth with a wide gap still
@@ -278,15 +299,17 @@ class HybridObserver:
     __slots__ = ("_acc_n", "_acc_w", "_acc_w0", "_acc_window", "_after_decoupled", "_beta",
                  "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file", "_bl_max",
                  "_bl_min", "_bl_run", "_claim_shift", "_contact_run", "_div_count", "_div_e",
-                 "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_eps", "_eps_a", "_eps_gear",
-                 "_eps_n", "_eps_saved", "_gears", "_imp_n", "_imp_run", "_imp_sum", "_inv_ratio",
-                 "_last_torque", "_learn_sign", "_learn_sum", "_learn_win", "_leave_sign",
-                 "_min_ww", "_n_gears", "_need_init", "_r2", "_reengaging", "_res_prev", "_roll",
-                 "_settle", "_slip_a", "_slip_f", "_slip_gear", "_slope_known",
-                 "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du", "_stuck_f",
-                 "_torque_at_w", "_tr", "_twin", "_twin_out", "_twin_ticks", "_u_prev", "_u_slow",
-                 "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev", "backlash_learn_rate", "gear",
-                 "hybrid", "mode", "outliers", "resets", "table", "x")
+                 "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_early_leave", "_early_n",
+                 "_early_ref", "_early_run", "_early_sgn", "_early_stay", "_early_win", "_early_x2",
+                 "_eps", "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_gears", "_imp_n",
+                 "_imp_run", "_imp_sum", "_inv_ratio", "_last_torque", "_learn_sign", "_learn_sum",
+                 "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init", "_r2",
+                 "_reengaging", "_res_prev", "_roll", "_settle", "_slip_a", "_slip_f", "_slip_gear",
+                 "_slope_known", "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du",
+                 "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out", "_twin_ticks", "_u_prev",
+                 "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev",
+                 "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets", "table",
+                 "x")
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
@@ -389,6 +412,15 @@ class HybridObserver:
         self._learn_win = 0  # ticks left in the window after a re-contact
         self._learn_sum = 0.0
         self._learn_sign = 0.0
+        # the early-contact check: ticks left to watch the contact, its run of samples, the
+        # stay's mean engine torque error, the stop's sign, and what the stay was (to resume it)
+        self._early_win = 0
+        self._early_run = 0
+        self._early_ref = 0.0
+        self._early_sgn = 0.0
+        self._early_stay = 0
+        self._early_leave = 0.0
+        self._early_x2 = 0.0
 
     # -- learned values ----------------------------------------------------------------------
 
@@ -602,6 +634,15 @@ class HybridObserver:
                     self._learn_win = g.learn_ticks
                     self._learn_sum = 0.0
                     self._learn_sign = sgn
+                ref = self._imp_sum / self._imp_n if self._imp_n else 0.0
+                if (self.hybrid and self._early_stay >= EARLY_MIN_STAY_TICKS
+                        and -BIAS_STAY_MAX_NM < ref < BIAS_STAY_MAX_NM):
+                    self._early_win = EARLY_WINDOW_TICKS
+                    self._early_run = 0
+                    self._early_ref = ref
+                    self._early_sgn = sgn
+                    self._early_leave = self._leave_sign
+                    self._early_x2 = x2
                 self._leave_sign = 0.0
                 self._contact_run = 0
                 n = self._bias_n
@@ -619,6 +660,8 @@ class HybridObserver:
             self._bl_run = 0
         else:
             self._bl_run += 1
+            self._early_stay += 1
+            self._early_win = 0
             if self.mode == _CONTACT:
                 self._leave_sign = 1.0 if x3 > 0.0 else -1.0
                 self._new_stay()
@@ -714,6 +757,21 @@ class HybridObserver:
                     rate = h * self.table.period_s
                     if (stop - x3) * rate <= 0.0 or abs(stop - x3) > STUCK_ARRIVE_TICKS * abs(rate):
                         x2, x3 = self._to_stop(g, stuck, x0, x1)
+            if e_new and contact and self._early_win and self._early_n < EARLY_MAX_PER_STAY:
+                # the early-contact check: the engine torque error, against the stay's mean,
+                # the wrong way for the stop (−(err − ref)·sgn, err = −bias_gain r0)
+                self._early_win -= 1
+                miss = (self._early_ref + g.bias_gain * r0) * self._early_sgn
+                lim = EARLY_SHARE * abs(self._last_torque) / i_tot
+                if miss > (lim if lim > EARLY_MIN_NM else EARLY_MIN_NM):
+                    self._early_run += 1
+                    if self._early_run >= EARLY_SAMPLES:
+                        contact = False
+                        co = g.backlash
+                        gains = co.gains
+                        x2, x3, alpha = self._back_into_gap(g, x2, x3)
+                else:
+                    self._early_run = 0
             # K is 6 x 2 row-major; with one measurement new only its column is used
             if e_new and w_new:
                 K = gains[0]
@@ -881,6 +939,7 @@ class HybridObserver:
         self._contact_run = 0
         self._leave_sign = 0.0
         self._learn_win = 0
+        self._early_win = 0
         self._bias_sum = 0.0
         self._bias_n = 0
         self._bias_last.clear()
@@ -929,7 +988,10 @@ class HybridObserver:
                     setattr(self, name, getattr(twin, name))
 
     def _new_stay(self) -> None:
-        """A backlash stay begins: the stuck and impact checks start from nothing."""
+        """A backlash stay begins: the stuck, impact and early-contact checks start from
+        nothing."""
+        self._early_n = 0
+        self._early_stay = 0  # backlash ticks of this stay (_bl_run runs on through a restart)
         # this stay's engine innovation as an engine torque error, low-passed (STUCK_TIME_S)
         self._stuck_f = 0.0
         # the impact check: this stay's engine torque error so far, and its run of steps
@@ -955,6 +1017,29 @@ class HybridObserver:
         self._bias_void = True
         self._leave_sign = 0.0
         return self._on_stop(g, stuck_nm, x0, x1)
+
+    def _back_into_gap(self, g: _GearCoeffs, x2: float, x3: float,
+                       ) -> tuple[float, float, float]:
+        """The early-contact check fired: the relative angle the model travelled since its
+        contact was the truth's gap, not twist. The model goes on in its gap from there (no
+        twist), the gap at least EARLY_MARGIN wider; the stay it left resumes, so the check
+        of a late model and the backlash window of the real contact still run."""
+        travel = (x2 - self._early_x2) * self._early_sgn
+        step = EARLY_STEP * self._bl_file
+        travel = 0.0 if travel < 0.0 else step if travel > step else travel
+        pos = x3 + self._early_sgn * travel
+        half = abs(pos) * (1.0 + EARLY_MARGIN) - g.alpha_pre
+        if half > self._bl:
+            self.set_backlash_half(half)
+        alpha = g.alpha
+        x3 = pos if -alpha < pos < alpha else (alpha if pos > 0.0 else -alpha)
+        self._early_n += 1
+        self._learn_win = 0
+        self._bl_run = self._early_stay + self._contact_run
+        self._contact_run = 0
+        self._leave_sign = self._early_leave
+        self._early_win = 0
+        return x3, x3, alpha
 
     def _change_gear(self, g: _GearCoeffs, we: float) -> None:
         """A gear change without a decoupled phase (a power shift): the engine speed jumps with
