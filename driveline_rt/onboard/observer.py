@@ -413,12 +413,12 @@ class HybridObserver:
         self._learn_sum = 0.0
         self._learn_sign = 0.0
         # the early-contact check: ticks left to watch the contact, its run of samples, the
-        # stay's mean engine torque error, the stop's sign, and what the stay was (to resume it)
+        # stay's mean engine torque error, the stop's sign, and what the stay was (to resume
+        # it; its length ``_early_stay`` and firings ``_early_n`` start in _new_stay)
         self._early_win = 0
         self._early_run = 0
         self._early_ref = 0.0
         self._early_sgn = 0.0
-        self._early_stay = 0
         self._early_leave = 0.0
         self._early_x2 = 0.0
 
@@ -635,9 +635,10 @@ class HybridObserver:
                     self._learn_sum = 0.0
                     self._learn_sign = sgn
                 ref = self._imp_sum / self._imp_n if self._imp_n else 0.0
-                if (self.hybrid and self._early_stay >= EARLY_MIN_STAY_TICKS
-                        and -BIAS_STAY_MAX_NM < ref < BIAS_STAY_MAX_NM):
-                    self._early_win = EARLY_WINDOW_TICKS
+                armed = (self.hybrid and self._early_stay >= EARLY_MIN_STAY_TICKS
+                         and -BIAS_STAY_MAX_NM < ref < BIAS_STAY_MAX_NM)
+                self._early_win = EARLY_WINDOW_TICKS if armed else 0
+                if armed:
                     self._early_run = 0
                     self._early_ref = ref
                     self._early_sgn = sgn
@@ -661,7 +662,6 @@ class HybridObserver:
         else:
             self._bl_run += 1
             self._early_stay += 1
-            self._early_win = 0
             if self.mode == _CONTACT:
                 self._leave_sign = 1.0 if x3 > 0.0 else -1.0
                 self._new_stay()
