@@ -752,10 +752,11 @@ def test_no_impact_is_read_from_a_stay_the_loop_coasted_over(monkeypatch, late_c
         return [b[0] for a, b in itertools.pairwise(rows)
                 if a[3] == Mode.BACKLASH and b[3] == Mode.CONTACT]
 
+    # both coasted: a coasted stay teaches no offset either, and that alone moves a contact
     with_check, coasted = contacts(False), contacts(True)
     monkeypatch.setattr(observer_mod, "IMPACT_ENGINE_NM", math.inf)
-    without_check = contacts(False)
-    assert coasted == without_check
+    without_check, coasted_without_check = contacts(False), contacts(True)
+    assert coasted == coasted_without_check
     assert with_check != without_check
 
 
