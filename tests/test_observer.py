@@ -891,3 +891,46 @@ def test_the_early_contact_check_leaves_a_contact_the_engine_feels_alone(monkeyp
                     for a, b in itertools.pairwise(rows))
     assert reversals >= 1  # there were contacts to misjudge
     assert fired == []
+
+
+def test_a_gear_the_wheel_speeds_do_not_resolve_still_learns_the_torque_offset(monkeypatch):
+    """EBC2's 100 ms wheel speeds put fewer than three samples into half a period of gear 6's
+    first mode, so the backlash learner stays off there; the offset learner still takes each
+    stay, at half the weight (``BIAS_UNRESOLVED_TIME_S``). Seed 2026 case 79 (a dwell in gear 6,
+    EEC1 bias −2.475 % of the reference torque): −55 N m learned against −57, and the torque
+    3.2 against 5.6 % of peak RMS without it, when this was written."""
+    from simcache import simulate_cached
+
+    from driveline_rt.offline.evaluate import evaluate
+    from driveline_rt.offline.replay import replay_frames
+    from driveline_rt.offline.simulate import LOG_EPOCH_S
+    from driveline_rt.onboard.pipeline import load_runtime
+    from driveline_rt.service_config import default_config_dir, load_service_config
+
+    sc, trace, frames = simulate_cached(Path(__file__).parent / "files" / "offset_ebc2_gear6.toml")
+    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
+    cfg = load_service_config(default_config_dir() / "service_ebc2.toml")
+    truth = {"t_s": trace.t_s, "shaft_torque_nm": trace.shaft_torque_nm,
+             "road_slope_rad": trace.road_slope_rad, "in_backlash": trace.in_backlash,
+             "gear": trace.gear, "driveline_engaged": trace.driveline_engaged}
+    bias_nm = (sc.scenario.sensors.torque_bias_pct / 100.0
+               * sc.params.engine.reference_torque_nm)
+
+    def run() -> tuple[float, float]:
+        rt = load_runtime(cfg)
+        pipe = rt.pipeline("hybrid")
+        assert 0.5 / first_mode_hz(pipe.table.gear(6)) < 3 * 0.1  # unresolved by EBC2
+        rows = replay_frames(log, pipe, cfg.config.loop.period_s).rows
+        cols = list(zip(*rows, strict=True))
+        est = {"t_s": np.round(np.asarray(cols[0], dtype=float), 4),
+               "shaft_torque_nm": np.asarray(cols[1], dtype=float),
+               "road_slope_rad": np.asarray(cols[2], dtype=float),
+               "mode": np.asarray(cols[3], dtype=float), "valid": np.asarray(cols[4], dtype=float)}
+        return pipe.observer.torque_offset_nm_est, evaluate(est, truth)["torque_rms_pct_of_peak"]
+
+    learned, rms_with = run()
+    monkeypatch.setattr(observer_mod, "BIAS_UNRESOLVED_TIME_S", math.inf)  # as before
+    unlearned, rms_without = run()
+    assert bias_nm < -50.0 and unlearned == 0.0
+    assert 1.25 * bias_nm < learned < 0.75 * bias_nm
+    assert rms_with < 0.7 * rms_without

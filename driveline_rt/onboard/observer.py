@@ -74,6 +74,11 @@ BACKLASH_BOUNDS = (0.3, 3.0)
 #: A backlash stay this long (s) moves the EEC1 torque offset estimate all the way to what it
 #: measured; a shorter one in proportion.
 BIAS_TIME_S = 0.5
+#: ... and this long in a gear whose half period of the first mode holds fewer than three
+#: wheel speeds (EBC2 from gear 6 or so up): such a stay's mean is less clean, but never
+#: learning there left the offset of half the campaign's cases unseen (seeds 2026, 7, 4242,
+#: 31337: 22 cases more than 1 point better, none worse; at BIAS_TIME_S, 3 worse)
+BIAS_UNRESOLVED_TIME_S = 2.0 * BIAS_TIME_S
 #: Ticks in backlash mode before the offset is learned (the switch's own transient first).
 BIAS_MIN_BACKLASH_TICKS = 5
 #: Periods of the first mode after a (re)start before the offset is learned.
@@ -180,6 +185,7 @@ class _GearCoeffs:
         "alpha_pre",
         "backlash",
         "bias_gain",
+        "bias_time_s",
         "bias_wait",
         "c",
         "contact",
@@ -236,6 +242,7 @@ class _GearCoeffs:
         # truck's 100 ms EBC2 against its 4-5 Hz first mode) the estimate's ringing after a
         # shift passes for reversals, and the backlash estimate ran to its bound
         self.learn_resolved = 0.5 * period_ticks * period_s >= 3.0 * wheel_speed_period_s
+        self.bias_time_s = BIAS_TIME_S if self.learn_resolved else BIAS_UNRESOLVED_TIME_S
         # the ratio is learned from one period of the first mode after the engine torque
         # settled: a mean begun in the ringing of a torque step is biased by its first swing
         self.ratio_wait = round(period_ticks)
@@ -649,7 +656,7 @@ class HybridObserver:
                 n = self._bias_n
                 if (n and not self._bias_void
                         and -BIAS_STAY_MAX_NM < self._bias_sum / n < BIAS_STAY_MAX_NM):
-                    w = n * self.table.period_s / BIAS_TIME_S
+                    w = n * self.table.period_s / g.bias_time_s
                     old = self._beta
                     self.set_torque_offset(old + (w if w < 1.0 else 1.0) * self._bias_sum / n)
                     u += old - self._beta  # this tick's input too (the prediction below)
@@ -716,7 +723,7 @@ class HybridObserver:
             # (not contact: hybrid only; the linear baseline is always in contact)
             if e_new and not contact and self._bl_run >= BIAS_MIN_BACKLASH_TICKS:
                 err = -g.bias_gain * r0
-                if tr >= g.bias_wait and g.learn_resolved:
+                if tr >= g.bias_wait:
                     last = self._bias_last
                     last.append(err)
                     if len(last) > BIAS_END_TICKS:
