@@ -896,9 +896,9 @@ def test_the_early_contact_check_leaves_a_contact_the_engine_feels_alone(monkeyp
 def test_a_gear_the_wheel_speeds_do_not_resolve_still_learns_the_torque_offset(monkeypatch):
     """EBC2's 100 ms wheel speeds put fewer than three samples into half a period of gear 6's
     first mode, so the backlash learner stays off there; the offset learner still takes each
-    stay, at half the weight (``BIAS_UNRESOLVED_TIME_S``). Seed 2026 case 79 (a dwell in gear 6,
-    EEC1 bias −2.475 % of the reference torque): −55 N m learned against −57, and the torque
-    3.2 against 5.6 % of peak RMS without it, when this was written."""
+    stay, at a quarter of the weight (``BIAS_UNRESOLVED_TIME_S``). Seed 2026 case 79 (a dwell
+    in gear 6, EEC1 bias −2.475 % of the reference torque): −59 N m learned against −57, and
+    the torque 3.0 against 5.6 % of peak RMS without it, when this was written."""
     from simcache import simulate_cached
 
     from driveline_rt.offline.evaluate import evaluate

@@ -72,23 +72,28 @@ BACKLASH_LEARN_RATE = 0.5
 #: The backlash estimate stays within these multiples of the vehicle file's.
 BACKLASH_BOUNDS = (0.3, 3.0)
 #: A backlash stay this long (s) moves the EEC1 torque offset estimate all the way to what it
-#: measured; a shorter one in proportion.
-BIAS_TIME_S = 0.5
+#: measured; a shorter one in proportion. With the impact and early-contact checks a stay's
+#: ends are where the truth's are, and a truck crosses its gap a few times a minute: the
+#: offset is learned from the first stays (0.5 s, 1 period and 10 ticks below before: seeds
+#: 2026, 7, 4242, 31337 p50 / p90 3.95 / 8.51 -> 3.88 / 8.06, 24 cases better by more than a
+#: point, 7 worse; seeds 555 and 9001, not used to choose: 3.83 / 7.85 -> 3.73 / 7.62, 9 / 1)
+BIAS_TIME_S = 0.25
 #: ... and this long in a gear whose half period of the first mode holds fewer than three
-#: wheel speeds (EBC2 from gear 6 or so up): such a stay's mean is less clean, but never
-#: learning there left the offset of half the campaign's cases unseen (seeds 2026, 7, 4242,
-#: 31337: 22 cases more than 1 point better, none worse; at BIAS_TIME_S, 3 worse)
-BIAS_UNRESOLVED_TIME_S = 2.0 * BIAS_TIME_S
+#: wheel speeds (EBC2 from gear 6 up): such a stay's mean is less clean, but never learning
+#: there left the offset of half the campaign's cases unseen (four seeds: 22 cases more than
+#: 1 point better, none worse; at BIAS_TIME_S, 3 worse)
+BIAS_UNRESOLVED_TIME_S = 1.0
 #: Ticks in backlash mode before the offset is learned (the switch's own transient first).
 BIAS_MIN_BACKLASH_TICKS = 5
 #: Periods of the first mode after a (re)start before the offset is learned.
-BIAS_WAIT_PERIODS = 1.0
+BIAS_WAIT_PERIODS = 0.5
 #: A backlash stay whose mean offset error is beyond this is not a measurement of the offset
 #: (N m): a model that left one stop while the truth stayed on the other (a tip-in from a
 #: twist estimate on the wrong side) sees the shaft torque in its engine innovation.
 BIAS_STAY_MAX_NM = 100.0
-#: Ticks at the end of a backlash stay left out of the offset estimate.
-BIAS_END_TICKS = 10
+#: Ticks at the end of a backlash stay left out of the offset estimate: the model declares
+#: contact a little after the truth, whose torque is in the stay's last innovations.
+BIAS_END_TICKS = 5
 #: Bound of the offset estimate (N m at the engine; EEC1 is a few per cent of 2-3 kN m off).
 BIAS_MAX_NM = 200.0
 #: In backlash mode the engine innovation, as an engine torque error (``bias_gain``), is the
