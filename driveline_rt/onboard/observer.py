@@ -81,7 +81,7 @@ BIAS_TIME_S = 0.25
 #: ... and this long in a gear whose half period of the first mode holds fewer than three
 #: wheel speeds (EBC2 from gear 6 up): such a stay's mean is less clean, but never learning
 #: there left the offset of half the campaign's cases unseen (four seeds: 22 cases more than
-#: 1 point better, none worse; at BIAS_TIME_S, 3 worse)
+#: 1 point better, none worse; at the resolved gears' weight, 3 worse)
 BIAS_UNRESOLVED_TIME_S = 1.0
 #: Ticks in backlash mode before the offset is learned (the switch's own transient first).
 BIAS_MIN_BACKLASH_TICKS = 5
