@@ -73,8 +73,8 @@ BACKLASH_LEARN_RATE = 0.5
 BACKLASH_BOUNDS = (0.3, 3.0)
 #: A backlash stay this long (s) moves the EEC1 torque offset estimate all the way to what it
 #: measured; a shorter one in proportion. With the impact and early-contact checks a stay's
-#: ends are where the truth's are, and a truck crosses its gap a few times a minute: the
-#: offset is learned from the first stays (0.5 s, 1 period and 10 ticks below before: seeds
+#: ends are about where the truth's are, so the first stays can teach it (a 12 s case of the
+#: campaign has a few; 0.5 s, 1 period and 10 ticks below before: seeds
 #: 2026, 7, 4242, 31337 p50 / p90 3.95 / 8.51 -> 3.88 / 8.06, 24 cases better by more than a
 #: point, 7 worse; seeds 555 and 9001, not used to choose: 3.83 / 7.85 -> 3.73 / 7.62, 9 / 1)
 BIAS_TIME_S = 0.25
