@@ -901,6 +901,8 @@ def test_a_gear_the_wheel_speeds_do_not_resolve_still_learns_the_torque_offset(m
     the torque 3.0 against 5.6 % of peak RMS without it, when this was written."""
     from simcache import simulate_cached
 
+    # the campaign's own columns, so the figures are the ones its rows would carry
+    from driveline_rt.analysis.campaign import _estimate_columns, _truth_columns
     from driveline_rt.offline.evaluate import evaluate
     from driveline_rt.offline.replay import replay_frames
     from driveline_rt.offline.simulate import LOG_EPOCH_S
@@ -910,23 +912,17 @@ def test_a_gear_the_wheel_speeds_do_not_resolve_still_learns_the_torque_offset(m
     sc, trace, frames = simulate_cached(Path(__file__).parent / "files" / "offset_ebc2_gear6.toml")
     log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
     cfg = load_service_config(default_config_dir() / "service_ebc2.toml")
-    truth = {"t_s": trace.t_s, "shaft_torque_nm": trace.shaft_torque_nm,
-             "road_slope_rad": trace.road_slope_rad, "in_backlash": trace.in_backlash,
-             "gear": trace.gear, "driveline_engaged": trace.driveline_engaged}
+    truth = _truth_columns(trace)
     bias_nm = (sc.scenario.sensors.torque_bias_pct / 100.0
                * sc.params.engine.reference_torque_nm)
 
     def run() -> tuple[float, float]:
-        rt = load_runtime(cfg)
-        pipe = rt.pipeline("hybrid")
-        assert 0.5 / first_mode_hz(pipe.table.gear(6)) < 3 * 0.1  # unresolved by EBC2
+        pipe = load_runtime(cfg).pipeline("hybrid")
+        wheel_period_s = pipe.table.settings.wheel_speed_period_s
+        assert 0.5 / first_mode_hz(pipe.table.gear(6)) < 3 * wheel_period_s  # unresolved
         rows = replay_frames(log, pipe, cfg.config.loop.period_s).rows
-        cols = list(zip(*rows, strict=True))
-        est = {"t_s": np.round(np.asarray(cols[0], dtype=float), 4),
-               "shaft_torque_nm": np.asarray(cols[1], dtype=float),
-               "road_slope_rad": np.asarray(cols[2], dtype=float),
-               "mode": np.asarray(cols[3], dtype=float), "valid": np.asarray(cols[4], dtype=float)}
-        return pipe.observer.torque_offset_nm_est, evaluate(est, truth)["torque_rms_pct_of_peak"]
+        fig = evaluate(_estimate_columns(rows), truth)
+        return pipe.observer.torque_offset_nm_est, fig["torque_rms_pct_of_peak"]
 
     learned, rms_with = run()
     monkeypatch.setattr(observer_mod, "BIAS_UNRESOLVED_TIME_S", math.inf)  # as before
