@@ -58,6 +58,19 @@ def variant(doc: dict, name: str, file_mass_kg: float, file_backlash_half_rad: f
     return doc
 
 
+def read_results(path: Path) -> list[dict]:
+    """A campaign's ``results.csv`` as the rows ``summarise`` takes (numbers as numbers, an
+    empty cell as none)."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = [dict(r) for r in csv.DictReader(fh)]
+    for r in rows:
+        for k, v in r.items():
+            if k not in ("case", "scenario", "manoeuvre", "wheel_speed_source", "estimator",
+                         "error"):
+                r[k] = float(v) if v != "" else None
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("campaign", type=Path, help="an --out directory of driveline-rt campaign")
@@ -68,13 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     if not scenarios:
         print(f"{args.campaign}: no scenarios/*.toml (not a campaign directory)", file=sys.stderr)
         return 2
-    with open(args.campaign / "results.csv", newline="", encoding="utf-8") as fh:
-        base = [dict(r) for r in csv.DictReader(fh)]
-    for r in base:  # the CSV's numbers as numbers (an empty cell: none), for summarise
-        for k, v in r.items():
-            if k not in ("case", "scenario", "manoeuvre", "wheel_speed_source", "estimator",
-                         "error"):
-                r[k] = float(v) if v != "" else None
+    base = read_results(args.campaign / "results.csv")
     out = {"as_drawn": summarise(base)}
     with open_client(None, args.workers) as client:
         for name in VARIANTS:

@@ -1,0 +1,149 @@
+"""A campaign's cases on a truck the observer has already driven: the learned values warm.
+
+``driveline-rt campaign`` starts every case from the vehicle file, as a new truck's first
+minute would. A truck in service starts from its state file: the EEC1 torque offset, the
+backlash size and the speed-ratio errors it learned on earlier drives. This benchmark gives
+each case's truck ``N_PREVIOUS`` earlier drives first: scenarios drawn like the campaign's
+(seed ``WARM_SEED``, so other manoeuvres, gears, loads and roads) with the case's own truck
+in them (its backlash, rolling radius, stiffness, tyre slip, EEC1 bias and scale, wheel-speed
+source). The hybrid observer runs them in a row, each starting from what the one before
+learned, exactly as ``learned()`` / ``restore()`` hand it through the state file; then the
+case itself starts from that. Nothing the case's own drive shows is learned beforehand. The
+linear and static estimators learn nothing, so their rows are the campaign's. Prints the
+``summarise`` figures, cold (the campaign's) and warm, as JSON (``--json``) or a table.
+
+    driveline-rt campaign --n 200 --seed 2026 --out /tmp/c200 --duration 12
+    python benchmarks/campaign_warm.py /tmp/c200            # writes /tmp/c200/warm/*
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import tomli_w
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from campaign_budget import KEYS, read_results  # noqa: E402
+
+from driveline_rt.analysis.campaign import (  # noqa: E402
+    SERVICE_CONFIGS,
+    _case_facts,
+    _estimate_columns,
+    _runtime,
+    _truth_columns,
+    draw_scenario,
+    summarise,
+    write_results,
+)
+from driveline_rt.analysis.executor import open_client, run_tasks  # noqa: E402
+from driveline_rt.params import load_vehicle  # noqa: E402
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+#: The earlier drives' draws: a seed none of the documented campaigns used
+WARM_SEED = 1_000_003
+#: Earlier drives per case (36 s of driving before a 12 s case)
+N_PREVIOUS = 3
+#: What makes the truck the same truck (the load, road and manoeuvre are the earlier drive's)
+TRUCK_KEYS = ("vehicle", "backlash_half_rad", "wheel_radius_scale", "stiffness_scale",
+              "tyre_slip_stiffness_n")
+
+
+def earlier_drives(doc: dict, index: int, nominal) -> list[dict]:
+    """The ``N_PREVIOUS`` drives of the case's truck before it, as scenario-file dicts."""
+    out = []
+    for j in range(N_PREVIOUS):
+        prev = draw_scenario(WARM_SEED, index * N_PREVIOUS + j, nominal, doc["duration_s"])
+        prev.update({k: doc[k] for k in TRUCK_KEYS if k in doc})
+        prev["sensors"] = dict(doc.get("sensors", {}))
+        prev["description"] += f" (earlier drive {j + 1} of campaign case {index})"
+        out.append(prev)
+    return out
+
+
+def _hybrid_run(path: Path, learned: dict | None):
+    from driveline_rt.offline.replay import replay_frames
+    from driveline_rt.offline.simulate import LOG_EPOCH_S, simulate_scenario
+
+    sc, trace, frames = simulate_scenario(path)
+    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
+    period_s, rt = _runtime(SERVICE_CONFIGS[sc.scenario.sensors.wheel_speed_source])
+    pl = rt.pipeline("hybrid")
+    if learned is not None:
+        pl.observer.restore(learned)
+    res = replay_frames(log, pl, period_s)
+    return trace, res, pl.observer.learned()
+
+
+def warm_case(item: tuple[str, list[str]]) -> dict:
+    """The hybrid row of one case after its truck's earlier drives (a dask task)."""
+    from driveline_rt.offline.evaluate import evaluate
+
+    case, earlier = item
+    learned = None
+    for p in earlier:
+        _, _, learned = _hybrid_run(Path(p), learned)
+    start = dict(learned)
+    trace, res, _ = _hybrid_run(Path(case), learned)
+    fig = evaluate(_estimate_columns(res.rows), _truth_columns(trace))
+    row = dict(_case_facts(Path(case)), estimator="hybrid", error="")
+    row.update({k: fig[k] for k in ("torque_rms_pct_of_peak", "coverage", "valid_fraction",
+                                    "backlash_window_max_abs_err_nm", "slope_rms_pct_grade",
+                                    "torque_peak_nm")})
+    row["start_torque_offset_nm"] = start["torque_offset_nm_est"]
+    row["start_backlash_half_rad"] = start["backlash_half_rad_est"]
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("campaign", type=Path, help="an --out directory of driveline-rt campaign")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    scenarios = sorted((args.campaign / "scenarios").glob("*.toml"))
+    if not scenarios:
+        print(f"{args.campaign}: no scenarios/*.toml (not a campaign directory)", file=sys.stderr)
+        return 2
+    base = read_results(args.campaign / "results.csv")
+    d = args.campaign / "warm" / "earlier"
+    d.mkdir(parents=True, exist_ok=True)
+    items = []
+    for k, p in enumerate(scenarios):
+        doc = tomllib.loads(p.read_text(encoding="utf-8"))
+        nominal = load_vehicle(ROOT / doc["vehicle"])
+        paths = []
+        for j, prev in enumerate(earlier_drives(doc, k, nominal)):
+            q = d / f"{p.stem}_{j + 1}.toml"
+            q.write_text(tomli_w.dumps(prev), encoding="utf-8")
+            paths.append(str(q.resolve()))
+        items.append((str(p.resolve()), paths))
+    with open_client(None, args.workers) as client:
+        warm = run_tasks(client, warm_case, items)
+    # the cases' rows are named by the scenario as the campaign ran it
+    for r, p in zip(warm, scenarios, strict=True):
+        r["scenario"] = str(p)
+    rows = [r for r in base if r["estimator"] != "hybrid"] + warm
+    write_results(rows, args.campaign / "warm" / "results.csv")
+    out = {"cold": summarise(base), "warm": summarise(rows)}
+    if args.json:
+        print(json.dumps({k: {kk: v[kk] for kk in ("n", "failed", *KEYS)} for k, v in out.items()},
+                         indent=1))
+        return 0
+    print("| figure | " + " | ".join(out) + " |")
+    print("| --- |" + " ---: |" * len(out))
+    for k in KEYS:
+        print(f"| {k} | " + " | ".join(f"{v[k]:.3g}" for v in out.values()) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
