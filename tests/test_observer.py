@@ -930,3 +930,41 @@ def test_a_gear_the_wheel_speeds_do_not_resolve_still_learns_the_torque_offset(m
     assert bias_nm < -50.0 and unlearned == 0.0
     assert 1.25 * bias_nm < learned < 0.75 * bias_nm
     assert rms_with < 0.7 * rms_without
+
+
+def test_a_gap_widened_after_a_shift_is_not_what_a_restart_keeps(monkeypatch):
+    """After each shift the model re-initialises on a stop (or the twin in the middle of the
+    gap): its place in the gap is a guess, so when the early-contact check puts it back into
+    the gap, the angle it travelled measures no gap. The model's own gap for the drive widens
+    as before, the backlash estimate a restart keeps and DRV_EST3 publishes does not
+    (``EARLY_KEEP_RATE``). An earlier drive of seed 2026 case 193 (campaign_warm: downshifts
+    7 → 6 → 5, truth backlash 0.037 rad, the file's 0.035): both firings came in such a stay;
+    the model's gap went to 0.089 and, before this, so did the kept estimate, 2.4x the truth,
+    which the case after it then started from."""
+    from simcache import simulate_cached
+
+    from driveline_rt.offline.replay import replay_frames
+    from driveline_rt.offline.simulate import LOG_EPOCH_S
+    from driveline_rt.onboard.pipeline import load_runtime
+    from driveline_rt.service_config import default_config_dir, load_service_config
+
+    sc, _, frames = simulate_cached(Path(__file__).parent / "files"
+                                    / "backlash_downshifts_gear7.toml")
+    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
+    cfg = load_service_config(default_config_dir() / "service.toml")
+    pipe = load_runtime(cfg).pipeline("hybrid")
+    firings = []
+    back = observer_mod.HybridObserver._back_into_gap
+
+    def spy(self, *args):
+        firings.append(self._init_stay)
+        return back(self, *args)
+
+    monkeypatch.setattr(observer_mod.HybridObserver, "_back_into_gap", spy)
+    replay_frames(log, pipe, cfg.config.loop.period_s)
+    ob = pipe.observer
+    truth = sc.params.backlash.half_rad
+    assert firings and all(firings)  # every firing after a re-initialisation
+    assert ob._bl > 1.5 * truth  # the model's gap for this drive did widen
+    assert ob.backlash_half_rad_est == pytest.approx(ob.learned()["backlash_half_rad_est"])
+    assert ob.backlash_half_rad_est < 1.1 * truth

@@ -143,6 +143,13 @@ EARLY_MIN_STAY_TICKS = 10
 #: of the gap after a shift); at most this many times in one stay (a model that misfits the
 #: contact itself would go on)
 EARLY_MAX_PER_STAY = 2
+#: What a firing teaches the backlash estimate a restart keeps and DRV_EST3 publishes (the
+#: wear indicator; the model's own gap is widened as above): half the way to the relative
+#: angle travelled, with no margin, and nothing in the first stay after a (re-)initialisation,
+#: where the model's place in the gap was a guess (on a stop, or the twin's middle), so the
+#: angle it travelled measures no gap. With the margin and the whole way, three earlier 12 s
+#: drives of the same truck left a median 1.45x its true backlash (seed 2026, campaign_warm).
+EARLY_KEEP_RATE = 0.5
 #: After a decoupled phase, run beside the model on its stop one in the middle of the gap, with
 #: no twist, for the settling time (outputs are invalid then), and keep the one with the smaller
 #: sum of squared engine-speed innovations. Starting on the stop, a truth with a wide gap still
@@ -309,19 +316,19 @@ class HybridObserver:
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
     __slots__ = ("_acc_n", "_acc_w", "_acc_w0", "_acc_window", "_after_decoupled", "_beta",
-                 "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file", "_bl_max",
-                 "_bl_min", "_bl_run", "_claim_shift", "_contact_run", "_div_count", "_div_e",
-                 "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_early_leave", "_early_n",
-                 "_early_ref", "_early_run", "_early_sgn", "_early_stay", "_early_win", "_early_x2",
-                 "_eps", "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_gears", "_imp_n",
-                 "_imp_run", "_imp_sum", "_inv_ratio", "_last_torque", "_learn_sign", "_learn_sum",
-                 "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init", "_r2",
-                 "_reengaging", "_res_prev", "_roll", "_settle", "_slip_a", "_slip_f", "_slip_gear",
-                 "_slope_known", "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du",
-                 "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out", "_twin_ticks", "_u_prev",
-                 "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev",
-                 "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets", "table",
-                 "x")
+                 "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file", "_bl_kept",
+                 "_bl_max", "_bl_min", "_bl_run", "_claim_shift", "_contact_run", "_div_count",
+                 "_div_e", "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_early_leave",
+                 "_early_n", "_early_ref", "_early_run", "_early_sgn", "_early_stay", "_early_win",
+                 "_early_x2", "_eps", "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_gears",
+                 "_imp_n", "_imp_run", "_imp_sum", "_init_stay", "_inv_ratio", "_last_torque",
+                 "_learn_sign", "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears",
+                 "_need_init", "_r2", "_reengaging", "_res_prev", "_roll", "_settle", "_slip_a",
+                 "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run",
+                 "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out",
+                 "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled",
+                 "_x1_prev", "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets",
+                 "table", "x")
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
@@ -391,7 +398,7 @@ class HybridObserver:
         self._torque_at_w = 0.0  # the torque estimate at the previous wheel-speed update
         self._was_coupled = False
         self._bl_file = table.gears[0].two_mass.backlash_half_rad
-        self._bl = self._bl_file
+        self._bl = self._bl_kept = self._bl_file
         self._bl_min = backlash_bounds[0] * self._bl_file
         self._bl_max = backlash_bounds[1] * self._bl_file
         self.backlash_learn_rate = backlash_learn_rate if hybrid else 0.0
@@ -443,8 +450,9 @@ class HybridObserver:
 
     @property
     def backlash_half_rad_est(self) -> float:
-        """Learned lumped backlash half-size (rad, wheel side), without the clutch pre-stage."""
-        return self._bl
+        """Learned lumped backlash half-size (rad, wheel side), without the clutch pre-stage:
+        what a restart keeps (the model's gap in this drive may be wider, EARLY_KEEP_RATE)."""
+        return self._bl_kept
 
     @property
     def torque_offset_nm_est(self) -> float:
@@ -467,7 +475,7 @@ class HybridObserver:
         """What a restart should keep (the service writes it to its state file)."""
         self._select_ratio_gear(self._eps_gear)  # the current gear's value into the list
         by_gear = [None if s is None else s[0] for s in self._eps_saved]
-        return {"backlash_half_rad_est": self._bl, "ratio_error_est": self._eps,
+        return {"backlash_half_rad_est": self._bl_kept, "ratio_error_est": self._eps,
                 "ratio_error_by_gear": by_gear, "torque_offset_nm_est": self._beta}
 
     def restore(self, learned: dict) -> None:
@@ -508,7 +516,7 @@ class HybridObserver:
         if not _isfinite(half_rad):
             half_rad = self._bl_file
         b = min(max(half_rad, self._bl_min), self._bl_max)
-        self._bl = b
+        self._bl = self._bl_kept = b
         for g in self._gears:
             g.alpha = g.alpha_pre + b
 
@@ -891,7 +899,7 @@ class HybridObserver:
         out.backlash_pos_rad = x3
         out.gear = gear
         out.resets = self.resets
-        out.backlash_half_rad_est = self._bl
+        out.backlash_half_rad_est = self._bl_kept
         out.ratio_error_est = self._eps
         out.torque_offset_nm_est = self._beta
 
@@ -957,6 +965,7 @@ class HybridObserver:
         self._bias_last.clear()
         self._bias_void = False
         self._new_stay()
+        self._init_stay = True
 
     def _starting_slope(self, g: _GearCoeffs, u: float, we: float, ww: float) -> float:
         """The slope the wheel-side balance says at this moment, the driveline quasi-static
@@ -1003,6 +1012,7 @@ class HybridObserver:
         """A backlash stay begins: the stuck, impact and early-contact checks start from
         nothing."""
         self._early_n = 0
+        self._init_stay = False  # this stay began at a (re-)initialisation
         self._early_stay = 0  # backlash ticks of this stay (_bl_run runs on through a restart)
         # this stay's engine innovation as an engine torque error, low-passed (STUCK_TIME_S)
         self._stuck_f = 0.0
@@ -1040,9 +1050,14 @@ class HybridObserver:
         step = EARLY_STEP * self._bl_file
         travel = 0.0 if travel < 0.0 else step if travel > step else travel
         pos = x3 + self._early_sgn * travel
+        travelled = abs(pos) - g.alpha_pre
+        kept = self._bl_kept
         half = abs(pos) * (1.0 + EARLY_MARGIN) - g.alpha_pre
         if half > self._bl:
             self.set_backlash_half(half)
+        if not self._init_stay and travelled > kept:
+            kept += EARLY_KEEP_RATE * (min(travelled, self._bl_max) - kept)
+        self._bl_kept = kept
         alpha = g.alpha
         x3 = pos if -alpha < pos < alpha else (alpha if pos > 0.0 else -alpha)
         self._early_n += 1
@@ -1104,7 +1119,7 @@ class HybridObserver:
         out.backlash_pos_rad = self.x[3]
         out.gear = self.gear
         out.resets = self.resets
-        out.backlash_half_rad_est = self._bl
+        out.backlash_half_rad_est = self._bl_kept
         out.ratio_error_est = self._eps
         out.torque_offset_nm_est = self._beta
 
