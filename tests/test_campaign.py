@@ -180,3 +180,29 @@ def test_small_campaign_runs_on_a_local_cluster_and_reruns_to_the_same_figures(t
     for r, a in zip(rows[6:9], again, strict=True):
         assert float(r["torque_rms_pct_of_peak"]) == a["torque_rms_pct_of_peak"]
         assert float(r["coverage"]) == a["coverage"]
+
+
+def test_the_warm_benchmarks_earlier_drives_are_the_same_truck_on_other_drives(monkeypatch):
+    """benchmarks/campaign_warm.py: the drives before a case keep what makes the truck the
+    truck (its backlash, rolling radius, stiffness, tyres, EEC1 errors, wheel-speed source)
+    and draw the rest afresh, so nothing of the case's own drive is learned beforehand."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "campaign_warm.py"
+    monkeypatch.syspath_prepend(str(path.parent))  # as a script it finds campaign_budget
+    spec = importlib.util.spec_from_file_location("campaign_warm", path)
+    warm = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(warm)
+    nominal = load_vehicle(default_vehicle_path())
+    case = draw_scenario(2026, 7, nominal, 12.0)
+    earlier = warm.earlier_drives(case, 7, nominal)
+    assert len(earlier) == warm.N_PREVIOUS
+    for prev in earlier:
+        for k in warm.TRUCK_KEYS:
+            assert prev[k] == case[k]
+        assert prev["sensors"] == case["sensors"]
+        assert prev["engine_torque_nm"] != case["engine_torque_nm"]
+        assert prev["seed"] != case["seed"]
+        scenario_from_dict(prev)  # a scenario file simulate would take
+    assert len({json.dumps(p["engine_torque_nm"]) for p in earlier}) == len(earlier)
