@@ -418,6 +418,22 @@ def test_backlash_is_learned_only_where_the_wheel_speed_resolves_the_first_mode(
     assert resolved == sorted(resolved, reverse=True)  # the first mode is faster in high gears
 
 
+def test_a_reversal_window_moves_the_kept_backlash_from_its_own_value_not_the_models():
+    """After a shift the model's gap may have been widened for the drive while the estimate a
+    restart keeps was not (EARLY_KEEP_RATE). The window after a re-contact measures the
+    truth's gap; the model's gap and the kept estimate each move half the way to it from
+    where they are, so the kept one is not pulled up to the model's wider gap."""
+    obs = HybridObserver(TABLE)
+    bl = V.backlash.half_rad
+    obs.set_backlash_half(2.0 * bl)  # the model's gap, as a firing after a shift leaves it
+    obs._bl_kept = bl
+    obs._learn_sign, obs._learn_sum = 1.0, 2.0 * 0.5 * bl  # the truth's gap: 1.5 bl
+    obs._learn_from_window()
+    assert obs._bl == pytest.approx(1.75 * bl)
+    assert obs.backlash_half_rad_est == pytest.approx(1.25 * bl)
+    assert obs.learned()["backlash_half_rad_est"] == pytest.approx(1.25 * bl)
+
+
 def test_learned_values_restore_within_their_bounds():
     obs = HybridObserver(TABLE)
     bl = V.backlash.half_rad

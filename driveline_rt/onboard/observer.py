@@ -520,6 +520,23 @@ class HybridObserver:
         for g in self._gears:
             g.alpha = g.alpha_pre + b
 
+    def _learn_from_window(self) -> None:
+        """The window after a re-contact measured the truth's gap against the model's,
+        ``_bl − ½·sign·sum``. The model's gap and the kept estimate each move
+        ``backlash_learn_rate`` of the way there from their own values: the model's may be
+        wider for this drive (EARLY_KEEP_RATE), and pulling the kept one along to it took back
+        part of what that protects (seeds 2026 / 7 / 555 after three earlier drives, median
+        |ln(kept / truth)| 0.25 / 0.22 / 0.20 against 0.21 / 0.18 / 0.18 so)."""
+        step = 0.5 * self._learn_sign * self._learn_sum
+        measured = self._bl - step
+        kept = self._bl_kept
+        rate = self.backlash_learn_rate
+        self.set_backlash_half(self._bl - rate * step)
+        if _isfinite(measured):
+            kept += rate * (measured - kept)
+            self._bl_kept = self._bl_min if kept < self._bl_min else (
+                self._bl_max if kept > self._bl_max else kept)
+
     def reset(self) -> None:
         """Forget everything, including the slope estimate."""
         self.x[:] = [0.0] * 6
@@ -689,8 +706,7 @@ class HybridObserver:
                 # back into the backlash before the window ended: the contact was declared
                 # early (a larger backlash); what the filter took out so far says how much
                 self._learn_win = 0
-                self.set_backlash_half(self._bl - self.backlash_learn_rate * 0.5
-                                       * self._learn_sign * self._learn_sum)
+                self._learn_from_window()
                 alpha = g.alpha
             self._contact_run = 0
         tr = self._tr
@@ -828,8 +844,7 @@ class HybridObserver:
             self._learn_win -= 1
             if not self._learn_win:
                 old = alpha
-                self.set_backlash_half(self._bl - self.backlash_learn_rate * 0.5
-                                       * self._learn_sign * self._learn_sum)
+                self._learn_from_window()
                 alpha = g.alpha
                 x3 = self._learn_sign * alpha  # at the stop, the elastic twist kept
                 x2 += self._learn_sign * (alpha - old)
