@@ -71,17 +71,41 @@ def read_results(path: Path) -> list[dict]:
     return rows
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def campaign_args(argv: list[str] | None, description: str):
+    """``(args, scenarios, rows)`` of a campaign directory given on the command line, or
+    ``None`` after one line on stderr when it is not one (exit 2)."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("campaign", type=Path, help="an --out directory of driveline-rt campaign")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     scenarios = sorted((args.campaign / "scenarios").glob("*.toml"))
-    if not scenarios:
-        print(f"{args.campaign}: no scenarios/*.toml (not a campaign directory)", file=sys.stderr)
+    results = args.campaign / "results.csv"
+    if not scenarios or not results.is_file():
+        print(f"{args.campaign}: no scenarios/*.toml and results.csv (not a campaign directory "
+              "that has run)", file=sys.stderr)
+        return None
+    return args, scenarios, read_results(results)
+
+
+def print_figures(out: dict[str, dict], as_json: bool) -> None:
+    """The ``summarise`` figures of each run, as JSON or as a Markdown table."""
+    if as_json:
+        print(json.dumps({k: {kk: v[kk] for kk in ("n", "failed", *KEYS)} for k, v in out.items()},
+                         indent=1))
+        return
+    print("| figure | " + " | ".join(out) + " |")
+    print("| --- |" + " ---: |" * len(out))
+    for k in KEYS:
+        print(f"| {k} | " + " | ".join("–" if v[k] is None else f"{v[k]:.3g}"
+                                      for v in out.values()) + " |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parsed = campaign_args(argv, __doc__.split("\n\n")[0])
+    if parsed is None:
         return 2
-    base = read_results(args.campaign / "results.csv")
+    args, scenarios, base = parsed
     out = {"as_drawn": summarise(base)}
     with open_client(None, args.workers) as client:
         for name in VARIANTS:
@@ -100,14 +124,7 @@ def main(argv: list[str] | None = None) -> int:
             rows = [r for case in done for r in case["rows"]]
             write_results(rows, d.parent / "results.csv")
             out[name] = summarise(rows)
-    if args.json:
-        print(json.dumps({k: {kk: v[kk] for kk in ("n", "failed", *KEYS)} for k, v in out.items()},
-                         indent=1))
-        return 0
-    print("| figure | " + " | ".join(out) + " |")
-    print("| --- |" + " ---: |" * len(out))
-    for k in KEYS:
-        print(f"| {k} | " + " | ".join(f"{v[k]:.3g}" for v in out.values()) + " |")
+    print_figures(out, args.json)
     return 0
 
 

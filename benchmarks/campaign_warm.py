@@ -18,8 +18,6 @@ linear and static estimators learn nothing, so their rows are the campaign's. Pr
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -28,7 +26,7 @@ import tomli_w
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from campaign_budget import KEYS, read_results  # noqa: E402
+from campaign_budget import campaign_args, print_figures  # noqa: E402
 
 from driveline_rt.analysis.campaign import (  # noqa: E402
     SERVICE_CONFIGS,
@@ -104,16 +102,10 @@ def warm_case(item: tuple[str, list[str]]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("campaign", type=Path, help="an --out directory of driveline-rt campaign")
-    ap.add_argument("--workers", type=int, default=None)
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
-    scenarios = sorted((args.campaign / "scenarios").glob("*.toml"))
-    if not scenarios:
-        print(f"{args.campaign}: no scenarios/*.toml (not a campaign directory)", file=sys.stderr)
+    parsed = campaign_args(argv, __doc__.split("\n\n")[0])
+    if parsed is None:
         return 2
-    base = read_results(args.campaign / "results.csv")
+    args, scenarios, base = parsed
     d = args.campaign / "warm" / "earlier"
     d.mkdir(parents=True, exist_ok=True)
     items = []
@@ -134,14 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = [r for r in base if r["estimator"] != "hybrid"] + warm
     write_results(rows, args.campaign / "warm" / "results.csv")
     out = {"cold": summarise(base), "warm": summarise(rows)}
-    if args.json:
-        print(json.dumps({k: {kk: v[kk] for kk in ("n", "failed", *KEYS)} for k, v in out.items()},
-                         indent=1))
-        return 0
-    print("| figure | " + " | ".join(out) + " |")
-    print("| --- |" + " ---: |" * len(out))
-    for k in KEYS:
-        print(f"| {k} | " + " | ".join(f"{v[k]:.3g}" for v in out.values()) + " |")
+    print_figures(out, args.json)
     return 0
 
 
