@@ -526,7 +526,7 @@ class HybridObserver:
         ``backlash_learn_rate`` of the way there from their own values: the model's may be
         wider for this drive (EARLY_KEEP_RATE), and pulling the kept one along to it took back
         part of what that protects (seeds 2026 / 7 / 555 after three earlier drives, median
-        |ln(kept / truth)| 0.25 / 0.22 / 0.20 against 0.21 / 0.18 / 0.18 so)."""
+        |ln(kept / truth)| 0.25 / 0.22 / 0.20 that way, 0.21 / 0.18 / 0.18 this way)."""
         step = 0.5 * self._learn_sign * self._learn_sum
         measured = self._bl - step
         kept = self._bl_kept
