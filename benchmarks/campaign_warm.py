@@ -29,12 +29,10 @@ sys.path.insert(0, str(ROOT))
 from campaign_budget import campaign_args, print_figures  # noqa: E402
 
 from driveline_rt.analysis.campaign import (  # noqa: E402
-    SERVICE_CONFIGS,
     _case_facts,
-    _estimate_columns,
-    _runtime,
-    _truth_columns,
+    case_figures,
     draw_scenario,
+    simulated_case,
     summarise,
     write_results,
 )
@@ -68,37 +66,27 @@ def earlier_drives(doc: dict, index: int, nominal) -> list[dict]:
 
 
 def _hybrid_run(path: Path, learned: dict | None):
+    """The hybrid's replay rows of one scenario started from ``learned``, the truth, and what
+    it learned by the end."""
     from driveline_rt.offline.replay import replay_frames
-    from driveline_rt.offline.simulate import LOG_EPOCH_S, simulate_scenario
 
-    sc, trace, frames = simulate_scenario(path)
-    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
-    period_s, rt = _runtime(SERVICE_CONFIGS[sc.scenario.sensors.wheel_speed_source])
+    truth, log, period_s, rt = simulated_case(path)
     pl = rt.pipeline("hybrid")
     if learned is not None:
         pl.observer.restore(learned)
     res = replay_frames(log, pl, period_s)
-    return trace, res, pl.observer.learned()
+    return res.rows, truth, pl.observer.learned()
 
 
 def warm_case(item: tuple[str, list[str]]) -> dict:
     """The hybrid row of one case after its truck's earlier drives (a dask task)."""
-    from driveline_rt.offline.evaluate import evaluate
-
     case, earlier = item
     learned = None
     for p in earlier:
         _, _, learned = _hybrid_run(Path(p), learned)
-    start = dict(learned)
-    trace, res, _ = _hybrid_run(Path(case), learned)
-    fig = evaluate(_estimate_columns(res.rows), _truth_columns(trace))
-    row = dict(_case_facts(Path(case)), estimator="hybrid", error="")
-    row.update({k: fig[k] for k in ("torque_rms_pct_of_peak", "coverage", "valid_fraction",
-                                    "backlash_window_max_abs_err_nm", "slope_rms_pct_grade",
-                                    "torque_peak_nm")})
-    row["start_torque_offset_nm"] = start["torque_offset_nm_est"]
-    row["start_backlash_half_rad"] = start["backlash_half_rad_est"]
-    return row
+    rows, truth, _ = _hybrid_run(Path(case), learned)
+    return dict(_case_facts(Path(case)), estimator="hybrid", error="",
+                **case_figures(rows, truth))
 
 
 def main(argv: list[str] | None = None) -> int:

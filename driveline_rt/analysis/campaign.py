@@ -396,28 +396,43 @@ def _case_facts(path: Path) -> dict[str, Any]:
     }
 
 
-def _evaluate_case(path: Path) -> list[dict[str, Any]]:
-    from driveline_rt.offline.evaluate import evaluate
-    from driveline_rt.offline.replay import replay_frames
+#: The ``evaluate`` figures a result row carries
+FIGURE_KEYS = ("torque_rms_pct_of_peak", "coverage", "valid_fraction",
+               "backlash_window_max_abs_err_nm", "slope_rms_pct_grade", "torque_peak_nm")
+
+
+def simulated_case(path: Path):
+    """One scenario simulated: its truth columns, its frames on the log's time base, and the
+    loop period and runtime of the service config of its wheel-speed source."""
     from driveline_rt.offline.simulate import LOG_EPOCH_S, simulate_scenario
 
-    facts = _case_facts(path)
     sc, trace, frames = simulate_scenario(path)
-    truth = _truth_columns(trace)
     log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
     period_s, rt = _runtime(SERVICE_CONFIGS[sc.scenario.sensors.wheel_speed_source])
+    return _truth_columns(trace), log, period_s, rt
+
+
+def case_figures(rows: list[tuple], truth: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The ``FIGURE_KEYS`` of one replay's rows against the truth."""
+    from driveline_rt.offline.evaluate import evaluate
+
+    fig = evaluate(_estimate_columns(rows), truth)
+    return {k: fig[k] for k in FIGURE_KEYS}
+
+
+def _evaluate_case(path: Path) -> list[dict[str, Any]]:
+    from driveline_rt.offline.replay import replay_frames
+
+    facts = _case_facts(path)
+    truth, log, period_s, rt = simulated_case(path)
     rows = []
     for kind in ESTIMATORS:
         row = dict(facts, estimator=kind, error="")
         try:
             res = replay_frames(log, rt.pipeline(kind), period_s)
-            fig = evaluate(_estimate_columns(res.rows), truth)
+            row.update(case_figures(res.rows, truth))
         except Exception as exc:  # one estimator failing is its row, not the case
             row["error"] = f"{type(exc).__name__}: {exc}"
-        else:
-            row.update({k: fig[k] for k in ("torque_rms_pct_of_peak", "coverage",
-                                            "valid_fraction", "backlash_window_max_abs_err_nm",
-                                            "slope_rms_pct_grade", "torque_peak_nm")})
         rows.append(row)
     return rows
 
