@@ -513,10 +513,16 @@ class HybridObserver:
         self._inv_ratio = 1.0 / (1.0 + eps)
 
     def set_backlash_half(self, half_rad: float) -> None:
+        """The model's gap and the estimate a restart keeps, both (within the bounds)."""
+        self._set_model_gap(half_rad)
+        self._bl_kept = self._bl
+
+    def _set_model_gap(self, half_rad: float) -> None:
+        """The gap the model uses in this drive only (within the bounds)."""
         if not _isfinite(half_rad):
             half_rad = self._bl_file
         b = min(max(half_rad, self._bl_min), self._bl_max)
-        self._bl = self._bl_kept = b
+        self._bl = b
         for g in self._gears:
             g.alpha = g.alpha_pre + b
 
@@ -529,13 +535,11 @@ class HybridObserver:
         |ln(kept / truth)| 0.25 / 0.22 / 0.20 that way, 0.21 / 0.18 / 0.18 this way)."""
         step = 0.5 * self._learn_sign * self._learn_sum
         measured = self._bl - step
-        kept = self._bl_kept
         rate = self.backlash_learn_rate
-        self.set_backlash_half(self._bl - rate * step)
+        self._set_model_gap(self._bl - rate * step)
         if _isfinite(measured):
-            kept += rate * (measured - kept)
-            self._bl_kept = self._bl_min if kept < self._bl_min else (
-                self._bl_max if kept > self._bl_max else kept)
+            kept = self._bl_kept + rate * (measured - self._bl_kept)
+            self._bl_kept = min(max(kept, self._bl_min), self._bl_max)
 
     def reset(self) -> None:
         """Forget everything, including the slope estimate."""
@@ -1065,14 +1069,13 @@ class HybridObserver:
         step = EARLY_STEP * self._bl_file
         travel = 0.0 if travel < 0.0 else step if travel > step else travel
         pos = x3 + self._early_sgn * travel
-        travelled = abs(pos) - g.alpha_pre
-        kept = self._bl_kept
         half = abs(pos) * (1.0 + EARLY_MARGIN) - g.alpha_pre
         if half > self._bl:
-            self.set_backlash_half(half)
+            self._set_model_gap(half)
+        travelled = abs(pos) - g.alpha_pre
+        kept = self._bl_kept
         if not self._init_stay and travelled > kept:
-            kept += EARLY_KEEP_RATE * (min(travelled, self._bl_max) - kept)
-        self._bl_kept = kept
+            self._bl_kept = kept + EARLY_KEEP_RATE * (min(travelled, self._bl_max) - kept)
         alpha = g.alpha
         x3 = pos if -alpha < pos < alpha else (alpha if pos > 0.0 else -alpha)
         self._early_n += 1
