@@ -66,6 +66,9 @@ class ObserverInputs:
     # driveline engaged and converter locked, shift in process or not: the observer already
     # runs (unpublished) while an AMT ramps the torque back up after the clutch closed
     engaged: bool = False
+    # a shift in process with the driveline disengaged and no converter: the engine turns free
+    # of the driveline while it synchronises (an AMT's neutral), or the clutch is closing
+    clutch_open: bool = False
     valid: bool = False  # every required input fresh and available
     invalid_inputs: int = 0  # InputFlag bits of the inputs that made ``valid`` False
 

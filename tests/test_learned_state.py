@@ -19,7 +19,8 @@ from driveline_rt.service_config import load_service_config
 from driveline_rt.signals import ObserverOutputs
 
 ROOT = Path(__file__).resolve().parents[1]
-LEARNED = {"backlash_half_rad_est": 0.05, "ratio_error_est": 0.007, "torque_offset_nm_est": 22.5}
+LEARNED = {"backlash_half_rad_est": 0.05, "ratio_error_est": 0.007, "torque_offset_nm_est": 22.5,
+           "torque_scale_est": -0.012}
 
 
 def test_state_file_round_trip_is_atomic_and_leaves_no_temporary(tmp_path):

@@ -441,11 +441,12 @@ def test_learned_values_restore_within_their_bounds():
     assert obs.backlash_half_rad_est == pytest.approx(3.0 * bl)
     assert obs.ratio_error_est == pytest.approx(-0.05)
     obs.restore({"backlash_half_rad_est": 0.5 * bl, "ratio_error_est": 0.004,
-                 "torque_offset_nm_est": -35.0})
+                 "torque_offset_nm_est": -35.0, "torque_scale_est": 0.02})
     assert obs.learned() == {"backlash_half_rad_est": pytest.approx(0.5 * bl),
                              "ratio_error_est": pytest.approx(0.004),
                              "ratio_error_by_gear": [None] * TABLE.n_gears,
-                             "torque_offset_nm_est": pytest.approx(-35.0)}
+                             "torque_offset_nm_est": pytest.approx(-35.0),
+                             "torque_scale_est": pytest.approx(0.02)}
     g = TABLE.gear(8).two_mass
     assert obs._gears[7].alpha == pytest.approx(g.alpha - bl + 0.5 * bl)
     # per gear: a gear's own value comes back when it is engaged again, bounded too
@@ -458,6 +459,8 @@ def test_learned_values_restore_within_their_bounds():
     obs._select_ratio_gear(8)
     assert obs.ratio_error_est == pytest.approx(0.05)
     assert obs.learned()["ratio_error_by_gear"][2] == pytest.approx(0.01)
+    obs.restore({"torque_scale_est": -1.0})
+    assert obs.torque_scale_est == -observer_mod.SCALE_MAX
 
 
 def test_torque_is_continuous_across_a_gear_change_without_decoupling():
@@ -616,6 +619,83 @@ def test_the_torque_offset_is_learned_only_in_backlash_mode_and_never_by_the_bas
     assert obs.torque_offset_nm_est == observer_mod.BIAS_MAX_NM
     lin.restore({"torque_offset_nm_est": 50.0})
     assert lin.torque_offset_nm_est == 0.0
+
+
+def _free_engine_run(obs: HybridObserver, offset_nm: float, scale: float = 0.0,
+                     ticks: int = 20, torque_end_nm: float = -250.0, grip_nm_s: float = 0.0,
+                     grip_after: int = 10**9, end: bool = True) -> None:
+    """An AMT's neutral: the engine (the table's J and b alone) follows a true torque that
+    goes from 0 toward ``torque_end_nm`` (a 40 ms lag); the claimed torque is off by
+    ``offset_nm + scale · claimed``; from tick ``grip_after`` a clutch closing adds a torque
+    ramping at ``grip_nm_s``. Ends with the driveline coupled again if ``end``."""
+    j, b, dt = TABLE.engine_inertia_kg_m2, TABLE.engine_loss_nm_s_rad, TABLE.period_s
+    we, u, grip = 150.0, 0.0, 0.0
+    inp = ObserverInputs(wheel_speed_rad_s=10.0, gear=0, valid=True, clutch_open=True,
+                         engine_speed_new=True, wheel_speed_new=True)
+    out = ObserverOutputs()
+    for k in range(ticks):
+        inp.engine_speed_rad_s = we
+        inp.engine_torque_nm = (u + offset_nm) / (1.0 - scale)
+        obs.step(inp, out)
+        assert not out.valid
+        for _ in range(100):  # the engine over the tick, fine steps
+            if k >= grip_after:
+                grip += grip_nm_s * dt / 100
+            u += (torque_end_nm - u) * (dt / 100) / 0.04
+            we += (u - b * we - grip) / j * dt / 100
+    if end:
+        obs.step(coupled_inputs(4), out)
+
+
+def _claimed_error(obs: HybridObserver, claimed_nm: float) -> float:
+    return obs.torque_offset_nm_est + obs.torque_scale_est * claimed_nm
+
+
+def test_the_torque_offset_is_measured_on_the_free_engine_while_an_amt_synchronises():
+    obs = HybridObserver(TABLE)
+    _free_engine_run(obs, offset_nm=45.0)
+    assert obs.torque_offset_nm_est == pytest.approx(45.0, abs=5.0)
+    upshift = HybridObserver(TABLE)  # the same where the engine is braked harder
+    _free_engine_run(upshift, offset_nm=-60.0, torque_end_nm=-400.0, ticks=30)
+    assert upshift.torque_offset_nm_est == pytest.approx(-60.0, abs=5.0)
+
+
+def test_a_rev_up_and_an_upshift_split_the_eec1_error_into_offset_and_scale():
+    """Claimed − true = 30 N m + 3 % of the claimed torque. A downshift's rev-up, 0.8-1.5 kN m
+    claimed, measures some 66 N m, which the estimate then has near 1.2 kN m, shared between
+    offset and scale; an upshift's neutral near −250 N m then tells the two apart."""
+    obs = HybridObserver(TABLE)
+    _free_engine_run(obs, offset_nm=30.0, scale=0.03, torque_end_nm=1500.0)
+    assert _claimed_error(obs, 1200.0) == pytest.approx(30.0 + 0.03 * 1200.0, abs=8.0)
+    assert 0.0 < obs.torque_offset_nm_est < 60.0 and obs.torque_scale_est > 0.0
+    _free_engine_run(obs, offset_nm=30.0, scale=0.03, torque_end_nm=-250.0, ticks=30)
+    for claimed in (-250.0, 300.0, 1200.0):
+        assert _claimed_error(obs, claimed) == pytest.approx(30.0 + 0.03 * claimed, abs=8.0)
+    assert 0.01 < obs.torque_scale_est < 0.04
+
+
+def test_a_clutch_gripping_again_is_left_out_of_the_free_engine_offset():
+    obs = HybridObserver(TABLE)
+    _free_engine_run(obs, offset_nm=45.0, ticks=30, grip_nm_s=8000.0, grip_after=18)
+    assert obs.torque_offset_nm_est == pytest.approx(45.0, abs=5.0)
+    # ... and the grip alone would have taught something else: it is the check that helps
+    every = HybridObserver(TABLE)
+    _free_engine_run(every, offset_nm=45.0, ticks=30, grip_nm_s=8000.0, grip_after=18,
+                     end=False)  # the phase's chunks, not yet judged
+    mean = sum(o for o, _, _ in every._fe_chunks) / len(every._fe_chunks)
+    assert abs(mean - 45.0) > 20.0
+
+
+def test_no_free_engine_offset_for_the_baselines_without_the_engine_or_from_one_chunk():
+    from dataclasses import replace
+    lin = HybridObserver(TABLE, hybrid=False)
+    _free_engine_run(lin, offset_nm=45.0)
+    old_table = HybridObserver(replace(TABLE, engine_inertia_kg_m2=math.nan))
+    _free_engine_run(old_table, offset_nm=45.0)
+    short = HybridObserver(TABLE)  # one chunk is no run
+    _free_engine_run(short, offset_nm=45.0, ticks=8)
+    for obs in (lin, old_table, short):
+        assert obs.torque_offset_nm_est == 0.0 and obs.torque_scale_est == 0.0
 
 
 def test_a_backlash_stay_that_never_ends_at_a_stop_teaches_no_torque_offset():

@@ -132,6 +132,28 @@ def test_coupled_needs_engaged_no_shift_and_locked_converter(lockup, lockup_requ
     assert (inputs.coupled, inputs.valid) == (coupled, valid)
 
 
+@pytest.mark.parametrize(
+    ("lockup_required", "shift", "engaged", "clutch_open"),
+    [
+        (False, 1.0, 0.0, True),  # an AMT synchronising: shift in process, disengaged
+        (False, 1.0, 1.0, False),  # the ramp-down or ramp-up: the clutch carries the engine
+        (False, 0.0, 0.0, False),  # neutral without a shift: the clutch may be closed
+        (True, 1.0, 0.0, False),  # a converter: its pump loads the engine in every shift
+    ],
+)
+def test_the_engine_is_free_only_while_an_amt_shifts_with_the_driveline_disengaged(
+        lockup_required, shift, engaged, clutch_open):
+    required = list(REQUIRED)
+    required[TORQUE_CONVERTER_LOCKUP] = lockup_required
+    s = _sampler(required=required)
+    _fill(s, 0.0, 1.0 if lockup_required else None)
+    s.update(SHIFT_IN_PROCESS, 0.0, shift)
+    s.update(DRIVELINE_ENGAGED, 0.0, engaged)
+    inputs = ObserverInputs()
+    s.sample(0.0, inputs)
+    assert inputs.clutch_open == clutch_open
+
+
 def test_fixed_reference_torque_is_always_available_and_never_ages():
     s = _sampler(fixed_values=[None] * 8 + [2300.0])
     _fill(s, 100.0)  # the update of a fixed input is ignored

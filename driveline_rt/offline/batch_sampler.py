@@ -54,6 +54,7 @@ class TickInputs:
     gear_ratio: list[float]
     coupled: list[bool]
     engaged: list[bool]
+    clutch_open: list[bool]
     valid: list[bool]
     invalid: list[int]
 
@@ -108,12 +109,16 @@ def _fields(sampler: Sampler, value: list, fresh: list, avail: list
     locked = np.where(fresh[tcl], value[tcl] == 1.0, not required[tcl])
     engaged = fresh[DRIVELINE_ENGAGED] & (value[DRIVELINE_ENGAGED] == 1.0) & locked
     coupled = engaged & fresh[SHIFT_IN_PROCESS] & (value[SHIFT_IN_PROCESS] == 0.0)
+    clutch_open = (fresh[SHIFT_IN_PROCESS] & (value[SHIFT_IN_PROCESS] == 1.0)
+                   & fresh[DRIVELINE_ENGAGED] & (value[DRIVELINE_ENGAGED] == 0.0)
+                   & (not required[tcl]))
     return TickInputs(
         torque=torque.tolist(), engine_speed=value[ENGINE_SPEED].tolist(),
         wheel_speed=value[WHEEL_SPEED].tolist(), engine_speed_new=[], wheel_speed_new=[],
         gear=gear.astype(np.int64).tolist(),
         gear_ratio=np.where(fresh[GEAR_RATIO], value[GEAR_RATIO], math.nan).tolist(),
-        coupled=coupled.tolist(), engaged=engaged.tolist(), valid=(invalid == 0).tolist(),
+        coupled=coupled.tolist(), engaged=engaged.tolist(),
+        clutch_open=clutch_open.tolist(), valid=(invalid == 0).tolist(),
         invalid=invalid.tolist()), \
         stale
 

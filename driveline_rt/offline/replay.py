@@ -131,6 +131,7 @@ class _Ticker:
             inputs.gear_ratio = sampled.gear_ratio[k]
             inputs.coupled = sampled.coupled[k]
             inputs.engaged = sampled.engaged[k]
+            inputs.clutch_open = sampled.clutch_open[k]
             inputs.valid = sampled.valid[k]
             inputs.invalid_inputs = invalid = sampled.invalid[k]
             step(inputs, out)

@@ -119,6 +119,10 @@ class GainTable:
     gears: tuple[GearTable, ...]
     tuning: dict
     provenance: dict
+    # the engine alone (mass 1 and its loss): what turns while an AMT synchronises with the
+    # clutch open; NaN in a table without them (the observer then does not learn there)
+    engine_inertia_kg_m2: float = math.nan
+    engine_loss_nm_s_rad: float = math.nan
 
     @property
     def period_s(self) -> float:
@@ -173,6 +177,8 @@ def table_from_json(d: dict, source: str = "<string>") -> GainTable:
             resistance_roll_nm=float(d["resistance_roll_nm"]),
             resistance_drag_nm_s2=float(d["resistance_drag_nm_s2"]),
             gears=gears, tuning=d["tuning"], provenance=d["provenance"],
+            engine_inertia_kg_m2=float(d.get("engine_inertia_kg_m2", math.nan)),
+            engine_loss_nm_s_rad=float(d.get("engine_loss_nm_s_rad", math.nan)),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"{source}: malformed gain table: {exc!r}") from exc

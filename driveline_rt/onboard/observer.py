@@ -164,6 +164,52 @@ GAP_HYPOTHESIS = True
 SLOPE_START_WINDOW_S = 0.5
 #: ... within the range DRV_EST1 can carry (±0.32 rad)
 SLOPE_START_MAX_RAD = 0.3
+#: While an AMT synchronises (``clutch_open``) the engine turns free of the driveline:
+#: J ω̇ = true torque − b ω with the table's engine alone, so what the claimed torque has beyond
+#: that is EEC1's error there. It is measured over chunks of this length (s), ...
+FREE_CHUNK_S = 0.05
+#: ... and the longest run of chunks within this of the run's mean (N m) is the measurement:
+#: the clutch gripping again (the closing, still 'shift in process' and 'disengaged') adds its
+#: torque, some hundreds of N m within 50 ms; the run's last chunk, which the grip may have
+#: begun in, is left out when a chunk broke the run.
+FREE_AGREE_NM = 30.0
+#: ... of at least this many chunks.
+FREE_MIN_CHUNKS = 2
+#: The error is taken as an offset and a scale, claimed − true = β + s · claimed (J1939's
+#: percent torque is a model's, off in both), and a run is one measurement of it at the run's
+#: mean torque: an upshift's at −250 N m, a downshift's rev-up at up to full torque. A Kalman
+#: filter on (β, s) splits each between them, from these prior standard deviations (N m, -)
+#: and this measurement noise (N m; a run's chunks scatter by 5-15 N m in the shipped 1 -> 6
+#: upshift). Against learning only an offset, from runs below 600 N m (seeds 2026, 7, 4242,
+#: 31337, sum of the 800 hybrid RMS changes in points of peak): -120 with this split, -89
+#: with a run's error all taken as offset, -49 with a rev-up's all taken as scale.
+FREE_P_BIAS_NM = 69.0
+FREE_P_SCALE = 0.03
+FREE_R_NM = 15.0
+#: The scale estimate stays within this.
+SCALE_MAX = 0.05
+
+
+def _longest_agreeing_run(chunks: list[tuple[float, float, float]]
+                          ) -> list[tuple[float, float, float]]:
+    """The longest run of consecutive chunks (error, length, torque) whose errors stay within
+    FREE_AGREE_NM of the run's mean so far; a run a chunk broke loses its last chunk."""
+    best: list[tuple[float, float, float]] = []
+    run: list[tuple[float, float, float]] = []
+    for c in (*chunks, None):  # None: the phase's end breaks no run
+        if c is not None and run:
+            mean = sum(o * t for o, t, _ in run) / sum(t for _, t, _ in run)
+            if -FREE_AGREE_NM < c[0] - mean < FREE_AGREE_NM:
+                run.append(c)
+                continue
+        elif c is not None:
+            run.append(c)
+            continue
+        kept = run[:-1] if c is not None else run
+        if len(kept) > len(best):
+            best = kept
+        run = [c] if c is not None else []
+    return best
 
 
 class _ModeCoeffs:
@@ -320,12 +366,14 @@ class HybridObserver:
                  "_bl_max", "_bl_min", "_bl_run", "_claim_shift", "_contact_run", "_div_count",
                  "_div_e", "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_early_leave",
                  "_early_n", "_early_ref", "_early_run", "_early_sgn", "_early_stay", "_early_win",
-                 "_early_x2", "_eps", "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_gears",
-                 "_imp_n", "_imp_run", "_imp_sum", "_init_stay", "_inv_ratio", "_last_torque",
-                 "_learn_sign", "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears",
-                 "_need_init", "_r2", "_reengaging", "_res_prev", "_roll", "_settle", "_slip_a",
-                 "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run",
-                 "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out",
+                 "_early_x2", "_eps", "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_fe_b",
+                 "_fe_chunk_ticks", "_fe_chunks", "_fe_int", "_fe_j", "_fe_n", "_fe_on", "_fe_p",
+                 "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears", "_imp_n", "_imp_run", "_imp_sum",
+                 "_init_stay", "_inv_ratio", "_last_torque", "_learn_sign", "_learn_sum",
+                 "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init", "_r2",
+                 "_reengaging", "_res_prev", "_roll", "_scale", "_settle", "_slip_a", "_slip_f",
+                 "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run", "_stuck_a",
+                 "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out",
                  "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled",
                  "_x1_prev", "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets",
                  "table", "x")
@@ -415,6 +463,10 @@ class HybridObserver:
         self._bl_run = 0  # consecutive backlash-mode ticks
         # learned EEC1 torque offset (N m, claimed − true), taken out of the engine torque
         self._beta = 0.0
+        # learned EEC1 scale error, claimed − true = β + s · claimed (FREE_P_*)
+        self._scale = 0.0
+        # the covariance of (β, s) the free-engine runs know: P_ββ, P_βs, P_ss
+        self._fe_p = [FREE_P_BIAS_NM ** 2, 0.0, FREE_P_SCALE ** 2]
         # the current backlash stay's offset errors, taken in when it ends at a stop: a stay
         # that never ends (the model in backlash mode, the truth in contact on a stop: its
         # engine innovation is the shaft torque) or ends in a restart teaches nothing
@@ -424,6 +476,21 @@ class HybridObserver:
         # declares contact a little after the truth, whose torque is in its last innovations
         self._bias_last: deque[float] = deque()
         self._bias_void = False  # the loop missed ticks in this stay: it teaches nothing
+        # the free engine while an AMT synchronises (FREE_*): its inertia (0: not learned),
+        # the chunk being summed (engine speed at its start, NaN until one arrives; ∫(u − b ω)
+        # dt; Σu; ticks) and the phase's finished chunks (offset, length s, mean torque)
+        ji, bi = table.engine_inertia_kg_m2, table.engine_loss_nm_s_rad
+        self._fe_j = ji if hybrid and _isfinite(ji) and _isfinite(bi) else 0.0
+        self._fe_b = bi if self._fe_j else 0.0
+        self._fe_chunk_ticks = max(1, round(FREE_CHUNK_S / table.period_s))
+        self._fe_on = False
+        self._fe_w0 = 0.0
+        self._fe_int = 0.0
+        self._fe_u = 0.0
+        self._fe_v = 0.0  # the previous tick's u − b ω
+        self._fe_n = -1  # ticks in the open chunk, -1: none open
+        self._fe_sums = [0.0] * 5  # the chunk's engine speeds: n, Σt, Σt², Σr, Σt r
+        self._fe_chunks: list[tuple[float, float, float]] = []
         self._stuck_a = table.period_s / STUCK_TIME_S
         self._stuck_du = STUCK_STEADY_NM_S * table.period_s
         self._new_stay()
@@ -464,6 +531,16 @@ class HybridObserver:
         b = offset_nm if _isfinite(offset_nm) else 0.0
         self._beta = min(max(b, -BIAS_MAX_NM), BIAS_MAX_NM)
 
+    @property
+    def torque_scale_est(self) -> float:
+        """Learned EEC1 scale error s (claimed − true = offset + s · claimed), taken out of the
+        engine torque: learned while an AMT synchronises (``FREE_*``)."""
+        return self._scale
+
+    def set_torque_scale(self, scale: float) -> None:
+        s = scale if _isfinite(scale) else 0.0
+        self._scale = min(max(s, -SCALE_MAX), SCALE_MAX)
+
     def discard_stay(self) -> None:
         """The loop missed ticks (``EstimationPipeline.coast``): in a backlash stay the engine
         innovations after a coast are the loop's timing, not an offset or an impact; that stay
@@ -476,7 +553,8 @@ class HybridObserver:
         self._select_ratio_gear(self._eps_gear)  # the current gear's value into the list
         by_gear = [None if s is None else s[0] for s in self._eps_saved]
         return {"backlash_half_rad_est": self._bl_kept, "ratio_error_est": self._eps,
-                "ratio_error_by_gear": by_gear, "torque_offset_nm_est": self._beta}
+                "ratio_error_by_gear": by_gear, "torque_offset_nm_est": self._beta,
+                "torque_scale_est": self._scale}
 
     def restore(self, learned: dict) -> None:
         """Start from values ``learned()`` returned (clamped to the bounds)."""
@@ -491,6 +569,7 @@ class HybridObserver:
         self.set_backlash_half(float(learned.get("backlash_half_rad_est", self._bl_file)))
         if self.hybrid:  # the linear baseline learns nothing
             self.set_torque_offset(float(learned.get("torque_offset_nm_est", 0.0)))
+            self.set_torque_scale(float(learned.get("torque_scale_est", 0.0)))
 
     def _select_ratio_gear(self, gear: int) -> None:
         """Keep the ratio error learned in the gear driven so far, take up ``gear``'s (or, for
@@ -583,8 +662,16 @@ class HybridObserver:
         if not (inp.valid and _isfinite(we) and _isfinite(ww) and _isfinite(u)):
             self._need_init = True
             self._twin = None
+            self._fe_on = False  # a gap in the inputs: this phase measures nothing
             self._publish_invalid(out, _INVALID)
             return
+        if inp.clutch_open:
+            if self._fe_j:
+                self._free_engine(u, we, inp.engine_speed_new)
+        elif self._fe_on:
+            self._end_free_phase()
+        if self._scale:
+            u -= self._scale * u
         u -= self._beta
         if self._eps_a:  # only what learns the ratio needs the steadiness of u
             us = self._u_slow = self._u_slow + self._u_slow_a * (u - self._u_slow)
@@ -1103,6 +1190,71 @@ class HybridObserver:
             x[3] *= g.alpha / old.alpha
         x[0] = we
         x[2] = x[3] + (torque - g.c * (x[0] / g.i_total - x[1])) / g.k
+
+    def _free_engine(self, u: float, we: float, new: bool) -> None:
+        """One tick of a free-engine phase (``FREE_*``). The engine speed less the balance's
+        integral, ``ω − ∫(u − b ω) dt / J``, falls at offset/J: a least-squares line through
+        a chunk's engine speeds gives its offset. Two speeds alone are as far apart in time
+        as the frames' jitter says (±1 ms of 50 ms: ±4 % of J ω̇, 20 N m in an upshift)."""
+        v = u - self._fe_b * we
+        dt = self.table.period_s
+        if not self._fe_on:
+            self._fe_on = True
+            self._fe_chunks.clear()
+            self._fe_n = -1  # no chunk open until an engine speed comes
+        elif self._fe_n >= 0:
+            # trapezoids: the torque falls by hundreds of N m within a chunk as the clutch opens
+            self._fe_int += 0.5 * (self._fe_v + v) * dt
+            self._fe_u += u
+            self._fe_n += 1
+        self._fe_v = v
+        if not new:
+            return
+        if self._fe_n < 0:
+            self._free_engine_restart(we)
+            return
+        t = self._fe_n * dt
+        r = we - self._fe_w0 - self._fe_int / self._fe_j
+        sm = self._fe_sums
+        sm[0] += 1.0
+        sm[1] += t
+        sm[2] += t * t
+        sm[3] += r
+        sm[4] += t * r
+        if self._fe_n >= self._fe_chunk_ticks and sm[0] >= 3.0:
+            den = sm[0] * sm[2] - sm[1] * sm[1]
+            if den > 0.0:
+                slope = (sm[0] * sm[4] - sm[1] * sm[3]) / den
+                self._fe_chunks.append((-self._fe_j * slope, t, self._fe_u / self._fe_n))
+            self._free_engine_restart(we)  # this speed starts the next chunk too
+
+    def _free_engine_restart(self, we: float) -> None:
+        """Open a chunk at this engine speed (its first point: t = 0, r = 0)."""
+        self._fe_n = 0
+        self._fe_int = self._fe_u = 0.0
+        self._fe_w0 = we
+        self._fe_sums[:] = (1.0, 0.0, 0.0, 0.0, 0.0)
+
+    def _end_free_phase(self) -> None:
+        """The free-engine phase is over: the longest run of agreeing chunks, if long enough,
+        updates the offset and scale estimates (``FREE_P_*``)."""
+        self._fe_on = False
+        run = _longest_agreeing_run(self._fe_chunks)
+        self._fe_chunks.clear()
+        if len(run) < FREE_MIN_CHUNKS:
+            return
+        t_run = sum(t for _, t, _ in run)
+        error = sum(o * t for o, t, _ in run) / t_run
+        u = sum(c * t for _, t, c in run) / t_run
+        pb, pbs, ps = self._fe_p
+        h0 = pb + u * pbs  # P hᵀ, h = [1, u]
+        h1 = pbs + u * ps
+        sv = h0 + u * h1 + FREE_R_NM * FREE_R_NM
+        k0, k1 = h0 / sv, h1 / sv
+        innovation = error - (self._beta + self._scale * u)
+        self.set_torque_offset(self._beta + k0 * innovation)
+        self.set_torque_scale(self._scale + k1 * innovation)
+        self._fe_p[:] = (pb - k0 * h0, pbs - k0 * h1, ps - k1 * h1)
 
     def _track_slope_decoupled(self, inp: ObserverInputs, ww: float) -> None:
         """With no torque through the driveline the wheel side rolls freely: keep estimating the

@@ -181,7 +181,11 @@ class Sampler:
             locked = not required[TORQUE_CONVERTER_LOCKUP]
         engaged = ok[DRIVELINE_ENGAGED] and value[DRIVELINE_ENGAGED] == 1.0 and locked
         inputs.engaged = engaged
+        shifting = ok[SHIFT_IN_PROCESS] and value[SHIFT_IN_PROCESS] == 1.0
         inputs.coupled = engaged and ok[SHIFT_IN_PROCESS] and value[SHIFT_IN_PROCESS] == 0.0
+        # a converter's pump loads the engine whatever the clutches do: never free there
+        inputs.clutch_open = (shifting and ok[DRIVELINE_ENGAGED] and value[DRIVELINE_ENGAGED] == 0.0
+                              and not required[TORQUE_CONVERTER_LOCKUP])
         inputs.valid = invalid == 0
         inputs.invalid_inputs = invalid
 

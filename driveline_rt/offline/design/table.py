@@ -142,6 +142,8 @@ def design_table(params: VehicleParams, settings: DesignSettings | None = None,
         tuning=params.observer.model_dump(mode="json"),
         provenance={"package_version": __version__, "created_utc": created,
                     "tool": "driveline-rt design"},
+        engine_inertia_kg_m2=params.inertias_kg_m2.engine,
+        engine_loss_nm_s_rad=params.losses_nm_s_rad.engine,
     )
 
 
@@ -175,6 +177,8 @@ def table_to_json(t: GainTable) -> dict:
         "wheel_radius_m": t.wheel_radius_m,
         "resistance_roll_nm": _r(t.resistance_roll_nm),
         "resistance_drag_nm_s2": _r(t.resistance_drag_nm_s2),
+        "engine_inertia_kg_m2": _r(t.engine_inertia_kg_m2),
+        "engine_loss_nm_s_rad": _r(t.engine_loss_nm_s_rad),
         "tuning": t.tuning,
         "provenance": t.provenance,
         "gears": [
