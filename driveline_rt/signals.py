@@ -89,3 +89,4 @@ class ObserverOutputs:
     backlash_half_rad_est: float = math.nan  # learned lumped backlash half-size (wear), rad
     ratio_error_est: float = math.nan  # learned speed-ratio error: ω_w / (ω_e / i) − 1
     torque_offset_nm_est: float = math.nan  # learned EEC1 torque offset (claimed − true), N m
+    torque_scale_est: float = math.nan  # learned EEC1 scale: claimed − true = offset + s claimed

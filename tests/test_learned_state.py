@@ -88,7 +88,7 @@ def test_drv_est3_carries_the_learned_values_as_cantools_decodes_them():
     db = load_database()
     enc = OutputEncoder(db, 0x2A)
     out = ObserverOutputs(backlash_half_rad_est=0.0471, ratio_error_est=-0.0123,
-                          torque_offset_nm_est=-41.37)
+                          torque_offset_nm_est=-41.37, torque_scale_est=0.0123)
     data = enc.encode_est3(out)
     msg = cantools.database.load_file(str(ROOT / "dbc" / "driveline_rt.dbc")) \
         .get_message_by_name("DRV_EST3")
@@ -97,6 +97,7 @@ def test_drv_est3_carries_the_learned_values_as_cantools_decodes_them():
     assert dec["EstBacklashHalf"] == pytest.approx(0.0471, abs=1e-5)
     assert dec["EstRatioError"] == pytest.approx(-0.0123, abs=2e-6)
     assert dec["EstTorqueOffset"] == pytest.approx(-41.37, abs=0.005)
+    assert dec["EstTorqueScale"] == pytest.approx(0.0123, abs=1.3e-5)
     out.ratio_error_est = float("nan")  # the static estimator learns nothing: not available
     raw = int.from_bytes(enc.encode_est3(out), "little")
     assert (raw >> 16) & 0xFFFF == 0xFFFF

@@ -513,6 +513,12 @@ def test_static_estimator_is_engine_torque_times_total_ratio():
     assert not out.valid
 
 
+def test_static_estimator_claims_no_torque_that_overflows_through_the_ratio():
+    est, out = StaticEstimator(TABLE), ObserverOutputs()
+    est.step(coupled_inputs(1, torque_nm=1e307), out)  # finite; × 39 is inf
+    assert not out.valid and math.isnan(out.shaft_torque_nm)
+
+
 def test_make_estimator_names():
     assert make_estimator("hybrid", TABLE).hybrid
     assert not make_estimator("linear", TABLE).hybrid

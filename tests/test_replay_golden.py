@@ -188,7 +188,7 @@ def reference_rows(path: Path, rt: LoadedRuntime) -> list[tuple]:
         rows.append((tick - t_origin, o.shaft_torque_nm, o.road_slope_rad, o.mode, o.valid,
                      o.gear, o.engine_speed_rad_s, o.wheel_speed_rad_s, o.backlash_pos_rad,
                      inputs.invalid_inputs, o.backlash_half_rad_est, o.ratio_error_est,
-                     o.torque_offset_nm_est))
+                     o.torque_offset_nm_est, o.torque_scale_est))
     return rows
 
 

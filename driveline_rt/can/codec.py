@@ -534,8 +534,8 @@ class OutputEncoder:
         return p.pack(r)
 
     def encode_est3(self, out: ObserverOutputs) -> bytearray | None:
-        """The learned backlash half-size, speed-ratio error and EEC1 torque offset; None
-        without DRV_EST3."""
+        """The learned backlash half-size, speed-ratio error and EEC1 torque offset and scale;
+        None without DRV_EST3."""
         p = self._est3
         if p is None:
             return None
@@ -543,6 +543,8 @@ class OutputEncoder:
         r["EstBacklashHalf"] = p.raw("EstBacklashHalf", out.backlash_half_rad_est)
         r["EstRatioError"] = p.raw("EstRatioError", out.ratio_error_est)
         r["EstTorqueOffset"] = p.raw("EstTorqueOffset", out.torque_offset_nm_est)
+        if "EstTorqueScale" in p.specs:  # a DRV_EST3 of before the scale was learned
+            r["EstTorqueScale"] = p.raw("EstTorqueScale", out.torque_scale_est)
         r["AliveCounter"] = p.next_alive()
         return p.pack(r)
 

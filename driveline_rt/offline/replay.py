@@ -28,7 +28,8 @@ from driveline_rt.signals import ObserverOutputs
 
 EST_HEADER = ("t_s", "shaft_torque_nm", "road_slope_rad", "mode", "valid", "gear",
               "engine_speed_rad_s", "wheel_speed_rad_s", "backlash_pos_rad", "invalid_inputs",
-              "backlash_half_rad_est", "ratio_error_est", "torque_offset_nm_est")
+              "backlash_half_rad_est", "ratio_error_est", "torque_offset_nm_est",
+              "torque_scale_est")
 
 
 #: Runs of fewer frames are fed one by one: sampling a run costs about 0.3 ms of numpy calls,
@@ -143,7 +144,8 @@ class _Ticker:
             self.rows.append((tr, out.shaft_torque_nm, out.road_slope_rad, out.mode, out.valid,
                               out.gear, out.engine_speed_rad_s, out.wheel_speed_rad_s,
                               out.backlash_pos_rad, invalid, out.backlash_half_rad_est,
-                              out.ratio_error_est, out.torque_offset_nm_est))
+                              out.ratio_error_est, out.torque_offset_nm_est,
+                              out.torque_scale_est))
         if self.on_tick is not None:
             self.on_tick(tr, out)
         self.n += 1
@@ -263,4 +265,4 @@ def write_estimates(rows: list[tuple], path: str | Path) -> None:
         for r in rows:
             w.writerow((f"{r[0]:.4f}", repr(r[1]), repr(r[2]), r[3], int(r[4]), r[5],
                         repr(r[6]), repr(r[7]), repr(r[8]), r[9], repr(r[10]), repr(r[11]),
-                        repr(r[12])))
+                        repr(r[12]), repr(r[13])))

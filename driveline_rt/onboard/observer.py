@@ -1008,6 +1008,7 @@ class HybridObserver:
         out.backlash_half_rad_est = self._bl_kept
         out.ratio_error_est = self._eps
         out.torque_offset_nm_est = self._beta
+        out.torque_scale_est = self._scale
 
         # 4. Prediction; the resistance is a known input evaluated at the measured wheel speed.
         roll = self._roll if ww > 0.0 else (-self._roll if ww < 0.0 else 0.0)
@@ -1292,6 +1293,7 @@ class HybridObserver:
         out.backlash_half_rad_est = self._bl_kept
         out.ratio_error_est = self._eps
         out.torque_offset_nm_est = self._beta
+        out.torque_scale_est = self._scale
 
 
 class StaticEstimator:
@@ -1303,11 +1305,13 @@ class StaticEstimator:
         self.outliers = 0
 
     def step(self, inp: ObserverInputs, out: ObserverOutputs) -> None:
-        ok = (inp.valid and inp.coupled and 1 <= inp.gear <= len(self._ratios)
-              and math.isfinite(inp.engine_torque_nm))
+        ok = inp.valid and inp.coupled and 1 <= inp.gear <= len(self._ratios)
+        torque = inp.engine_torque_nm * self._ratios[inp.gear - 1] if ok else math.nan
+        # a finite torque near the float limit overflows to inf through the ratio
+        ok = ok and math.isfinite(torque)
         out.valid = ok
         out.mode = int(Mode.CONTACT if ok else (Mode.DECOUPLED if inp.valid else Mode.INVALID))
-        out.shaft_torque_nm = inp.engine_torque_nm * self._ratios[inp.gear - 1] if ok else math.nan
+        out.shaft_torque_nm = torque if ok else math.nan
         out.road_slope_rad = math.nan
         out.engine_speed_rad_s = inp.engine_speed_rad_s
         out.wheel_speed_rad_s = inp.wheel_speed_rad_s
@@ -1316,6 +1320,7 @@ class StaticEstimator:
         out.backlash_half_rad_est = math.nan
         out.ratio_error_est = math.nan
         out.torque_offset_nm_est = math.nan
+        out.torque_scale_est = math.nan
 
 
 def make_estimator(kind: str, table: GainTable, *, settle_periods: float = DEFAULT_SETTLE_PERIODS,
