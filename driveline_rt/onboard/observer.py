@@ -23,7 +23,8 @@ Per tick, in filter form (see ``design.gains``):
 After a decoupled phase (a shift) the start is a guess: the model starts on the stop of the
 torque's sign, but the truth may still have its gap to cross. For the settling time a second
 model starts in the middle of the gap, and the one whose engine speeds fit better goes on
-(``GAP_HYPOTHESIS``).
+(``GAP_HYPOTHESIS``). While an AMT synchronises the engine turns free of the driveline, and
+its balance measures EEC1's torque error (offset and scale, ``FREE_*``).
 """
 
 from __future__ import annotations
