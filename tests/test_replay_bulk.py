@@ -229,3 +229,30 @@ def test_a_second_sender_and_a_claim_fight_replay_row_for_row_like_the_streaming
     _assert_same_replay(path, runtime)
     _, counters = _replay(BulkCandumpReader(path), runtime)
     assert counters.rate_conflicts >= 1 and counters.name_conflicts >= 1
+
+
+def test_an_amt_upshift_samples_the_free_engine_in_bulk_as_tick_by_tick(monkeypatch):
+    """The shifts' neutrals (ETC1 'shift in process' and 'disengaged') reach the observer's
+    free-engine learner the same way from ``batch_sampler`` as from ``Sampler.sample``."""
+    import driveline_rt.offline.replay as replay_mod
+
+    runtime = load_runtime(load_service_config(ROOT / "config" / "service_ebc2.toml"))
+    scenario = Path(__file__).parent / "files" / "upshifts_1_to_4_ebc2_eec1_off.toml"
+    _, _, frames = simulate_cached(scenario)
+    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
+    period = runtime.config.config.loop.period_s
+    free_in_bulk = []
+    sample_run = replay_mod.sample_run
+
+    def counting(*args):
+        out = sample_run(*args)
+        free_in_bulk.append(sum(out.clutch_open))
+        return out
+
+    monkeypatch.setattr(replay_mod, "sample_run", counting)
+    bulk = replay_frames(log, runtime.pipeline(), period)
+    ticked = replay_frames(log, runtime.pipeline(), period, bulk_decode=False)
+    assert sum(free_in_bulk) > 20  # the neutrals' ticks went through the batch sampler
+    assert [repr(r) for r in bulk.rows] == [repr(r) for r in ticked.rows]
+    # ... and taught the offset: 46 N m + 2 % of the claimed torque, some 40 N m in a neutral
+    assert 25.0 < bulk.rows[-1][12] < 60.0
