@@ -33,12 +33,8 @@ from driveline_rt.analysis.campaign import (  # noqa: E402
     write_results,
 )
 from driveline_rt.analysis.executor import open_client, run_tasks  # noqa: E402
-from driveline_rt.params import load_vehicle  # noqa: E402
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
+from driveline_rt.errors import ConfigError  # noqa: E402
+from driveline_rt.params import VehicleParams, load_toml, load_vehicle  # noqa: E402
 
 KEYS = ("hybrid_rms_pct_p50", "hybrid_rms_pct_p90", "hybrid_rms_pct_p95", "hybrid_rms_pct_max",
         "linear_rms_pct_p95", "backlash_ratio_p90", "coverage_p05", "slope_rms_pct_grade_p95")
@@ -58,6 +54,16 @@ def variant(doc: dict, name: str, file_mass_kg: float, file_backlash_half_rad: f
     return doc
 
 
+def read_case(path: Path) -> tuple[dict, VehicleParams]:
+    """A campaign scenario as TOML data, and the vehicle file it names (relative to the
+    repository); a ConfigError names the file."""
+    doc = load_toml(path)
+    vehicle = doc.get("vehicle")
+    if not isinstance(vehicle, str):
+        raise ConfigError(f"{path}: vehicle: missing, expected the vehicle file's path")
+    return doc, load_vehicle(ROOT / vehicle)
+
+
 def read_results(path: Path) -> list[dict]:
     """A campaign's ``results.csv`` as the rows ``summarise`` takes (numbers as numbers, an
     empty cell as none)."""
@@ -72,8 +78,9 @@ def read_results(path: Path) -> list[dict]:
 
 
 def campaign_args(argv: list[str] | None, description: str):
-    """``(args, scenarios, rows)`` of a campaign directory given on the command line, or
-    ``None`` after one line on stderr when it is not one (exit 2)."""
+    """``(args, cases, rows)`` of a campaign directory given on the command line: its
+    scenarios as ``(path, TOML data, vehicle)`` (``read_case``) and its results' rows; or
+    ``None`` after one line on stderr when it is not one or a scenario is unreadable (exit 2)."""
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("campaign", type=Path, help="an --out directory of driveline-rt campaign")
     ap.add_argument("--workers", type=int, default=None)
@@ -85,7 +92,12 @@ def campaign_args(argv: list[str] | None, description: str):
         print(f"{args.campaign}: no scenarios/*.toml and results.csv (not a campaign directory "
               "that has run)", file=sys.stderr)
         return None
-    return args, scenarios, read_results(results)
+    try:
+        cases = [(p, *read_case(p)) for p in scenarios]
+    except ConfigError as exc:
+        print(exc, file=sys.stderr)
+        return None
+    return args, cases, read_results(results)
 
 
 def print_figures(out: dict[str, dict], as_json: bool) -> None:
@@ -105,16 +117,14 @@ def main(argv: list[str] | None = None) -> int:
     parsed = campaign_args(argv, __doc__.split("\n\n")[0])
     if parsed is None:
         return 2
-    args, scenarios, base = parsed
+    args, cases, base = parsed
     out = {"as_drawn": summarise(base)}
     with open_client(None, args.workers) as client:
         for name in VARIANTS:
             d = args.campaign / "budget" / name / "scenarios"
             d.mkdir(parents=True, exist_ok=True)
             items = []
-            for p in scenarios:
-                doc = tomllib.loads(p.read_text(encoding="utf-8"))
-                vehicle = load_vehicle(ROOT / doc["vehicle"])
+            for p, doc, vehicle in cases:
                 q = d / p.name
                 q.write_text(tomli_w.dumps(variant(doc, name, vehicle.vehicle.mass_kg,
                                                    vehicle.backlash.half_rad)),

@@ -37,12 +37,6 @@ from driveline_rt.analysis.campaign import (  # noqa: E402
     write_results,
 )
 from driveline_rt.analysis.executor import open_client, run_tasks  # noqa: E402
-from driveline_rt.params import load_vehicle  # noqa: E402
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
 
 #: The earlier drives' draws: a seed none of the documented campaigns used
 WARM_SEED = 1_000_003
@@ -93,13 +87,11 @@ def main(argv: list[str] | None = None) -> int:
     parsed = campaign_args(argv, __doc__.split("\n\n")[0])
     if parsed is None:
         return 2
-    args, scenarios, base = parsed
+    args, cases, base = parsed
     d = args.campaign / "warm" / "earlier"
     d.mkdir(parents=True, exist_ok=True)
     items = []
-    for k, p in enumerate(scenarios):
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-        nominal = load_vehicle(ROOT / doc["vehicle"])
+    for k, (p, doc, nominal) in enumerate(cases):
         paths = []
         for j, prev in enumerate(earlier_drives(doc, k, nominal)):
             q = d / f"{p.stem}_{j + 1}.toml"
@@ -109,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     with open_client(None, args.workers) as client:
         warm = run_tasks(client, warm_case, items)
     # the cases' rows are named by the scenario as the campaign ran it
-    for r, p in zip(warm, scenarios, strict=True):
+    for r, (p, _, _) in zip(warm, cases, strict=True):
         r["scenario"] = str(p)
     rows = [r for r in base if r["estimator"] != "hybrid"] + warm
     write_results(rows, args.campaign / "warm" / "results.csv")
