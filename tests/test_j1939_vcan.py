@@ -35,6 +35,9 @@ pytestmark = pytest.mark.vcan
 CONFIG_DIR = default_config_dir()
 CHANNEL = os.environ.get("DRIVELINE_VCAN", "vcan0")
 OUR_SA = 0x2A
+#: The longest gap between the service's own DRV_EST1 frames (10 ms cycle) over which its loop
+#: still counts as keeping time: three ticks.
+OWN_MAX_GAP_S = 0.03
 #: A higher-priority NAME than ours (any lower value wins) and a lower-priority one than the
 #: simulated engine's, for the intruder on 0x00.
 WINNER_NAME = 1
@@ -164,9 +167,14 @@ def _valid_again(rows, frames, t0: float, t1: float, what: str) -> None:
              if t0 < t < t1]
     if any(v == 1 for _, v, _ in after):
         return
-    stretch = longest_fresh_stretch_s(frames, t0, t1, REQUIRED_MAX_AGE_S)
+    # the service's own DRV_EST1 counts as an input here: settling is counted in ticks, and a
+    # starved guest runs the service's loop late too (seen: 30 frames in 2.6 s, 1.2 s of fresh
+    # inputs, so 32 ticks did not fit)
+    ages = {**REQUIRED_MAX_AGE_S, (0xFF40, OUR_SA): OWN_MAX_GAP_S}
+    stretch = longest_fresh_stretch_s(frames, t0, t1, ages)
     require(stretch > GEAR8_SETTLE_S + 0.1,
-            f"{what}: the inputs were on time for {stretch:.2f} s at most in {t1 - t0:.1f} s")
+            f"{what}: the inputs and the service's own ticks were on time for {stretch:.2f} s "
+            f"at most in {t1 - t0:.1f} s")
     raise AssertionError(f"not valid again {what} in {t1 - t0:.1f} s, with the inputs on time "
                          f"for {stretch:.2f} s: {after[::20]}")
 
