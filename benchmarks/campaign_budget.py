@@ -50,7 +50,7 @@ def variant(doc: dict, name: str, file_mass_kg: float, file_backlash_half_rad: f
         doc["mass_kg"] = file_mass_kg
     if name == "truth_is_the_file":
         doc.update(backlash_half_rad=file_backlash_half_rad, wheel_radius_scale=1.0,
-                   stiffness_scale=1.0, tyre_slip_stiffness_n=0.0)
+                   stiffness_scale=1.0, engine_inertia_scale=1.0, tyre_slip_stiffness_n=0.0)
     return doc
 
 
@@ -100,6 +100,18 @@ def campaign_args(argv: list[str] | None, description: str):
     return args, cases, read_results(results)
 
 
+def make_dirs(*dirs: Path) -> bool:
+    """Create ``dirs`` before any cluster starts; False after one line on stderr naming the one
+    that cannot be (a file in the way, no permission, a read-only file system: exit 2)."""
+    for d in dirs:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            print(f"{d}: cannot create: {exc.strerror or exc}", file=sys.stderr)
+            return False
+    return True
+
+
 def print_figures(out: dict[str, dict], as_json: bool) -> None:
     """The ``summarise`` figures of each run, as JSON or as a Markdown table."""
     if as_json:
@@ -119,10 +131,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     args, cases, base = parsed
     out = {"as_drawn": summarise(base)}
+    dirs = {name: args.campaign / "budget" / name / "scenarios" for name in VARIANTS}
+    if not make_dirs(*dirs.values()):
+        return 2
     with open_client(None, args.workers) as client:
-        for name in VARIANTS:
-            d = args.campaign / "budget" / name / "scenarios"
-            d.mkdir(parents=True, exist_ok=True)
+        for name, d in dirs.items():
             items = []
             for p, doc, vehicle in cases:
                 q = d / p.name

@@ -26,7 +26,7 @@ import tomli_w
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from campaign_budget import campaign_args, print_figures  # noqa: E402
+from campaign_budget import campaign_args, make_dirs, print_figures  # noqa: E402
 
 from driveline_rt.analysis.campaign import (  # noqa: E402
     _case_facts,
@@ -44,7 +44,7 @@ WARM_SEED = 1_000_003
 N_PREVIOUS = 3
 #: What makes the truck the same truck (the load, road and manoeuvre are the earlier drive's)
 TRUCK_KEYS = ("vehicle", "backlash_half_rad", "wheel_radius_scale", "stiffness_scale",
-              "tyre_slip_stiffness_n")
+              "engine_inertia_scale", "tyre_slip_stiffness_n")
 
 
 def earlier_drives(doc: dict, index: int, nominal) -> list[dict]:
@@ -89,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     args, cases, base = parsed
     d = args.campaign / "warm" / "earlier"
-    d.mkdir(parents=True, exist_ok=True)
+    if not make_dirs(d):
+        return 2
     items = []
     for k, (p, doc, nominal) in enumerate(cases):
         paths = []

@@ -5,13 +5,16 @@ from __future__ import annotations
 import csv
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+import tomli_w
 
 from driveline_rt.analysis.campaign import (
     ESTIMATORS,
     RANGES,
+    RESULT_COLUMNS,
     draw_scenario,
     run_case,
     summarise,
@@ -53,6 +56,7 @@ def test_drawn_scenarios_load_and_stay_within_the_ranges(nominal):
         assert _within(s.mass_kg, RANGES["mass_kg"])
         assert _within(s.backlash_half_rad / alpha, RANGES["backlash_factor"])
         assert _within(s.wheel_radius_scale, RANGES["wheel_radius_scale"])
+        assert _within(s.engine_inertia_scale, RANGES["engine_inertia_scale"])
         assert _within(s.stiffness_scale, RANGES["stiffness_scale"])
         assert s.tyre_slip_stiffness_n == 0.0 or _within(s.tyre_slip_stiffness_n,
                                                          RANGES["tyre_slip_stiffness_n"])
@@ -182,18 +186,37 @@ def test_small_campaign_runs_on_a_local_cluster_and_reruns_to_the_same_figures(t
         assert float(r["coverage"]) == a["coverage"]
 
 
+def _benchmark_script(name: str, monkeypatch):
+    """``benchmarks/NAME.py`` loaded as a module, as a script finds its neighbours."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / f"{name}.py"
+    monkeypatch.syspath_prepend(str(path.parent))
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize(("script", "blocked"), [("campaign_warm", "warm"),
+                                                 ("campaign_budget", "budget")])
+def test_campaign_scripts_name_the_folder_they_cannot_create_and_exit_2(
+        script, blocked, tmp_path, monkeypatch, capsys, nominal):
+    (tmp_path / "scenarios").mkdir()
+    (tmp_path / "scenarios" / "case_0000.toml").write_text(
+        tomli_w.dumps(draw_scenario(2026, 0, nominal, 12.0)), encoding="utf-8")
+    (tmp_path / "results.csv").write_text(",".join(RESULT_COLUMNS) + "\n", encoding="utf-8")
+    (tmp_path / blocked).write_text("a file where the script's folder goes", encoding="utf-8")
+    assert _benchmark_script(script, monkeypatch).main([str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(tmp_path / blocked) in err[0] and "cannot create" in err[0]
+
+
 def test_the_warm_benchmarks_earlier_drives_are_the_same_truck_on_other_drives(monkeypatch):
     """benchmarks/campaign_warm.py: the drives before a case keep what makes the truck the
     truck (its backlash, rolling radius, stiffness, tyres, EEC1 errors, wheel-speed source)
     and draw the rest afresh, so nothing of the case's own drive is learned beforehand."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "benchmarks" / "campaign_warm.py"
-    monkeypatch.syspath_prepend(str(path.parent))  # as a script it finds campaign_budget
-    spec = importlib.util.spec_from_file_location("campaign_warm", path)
-    warm = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(warm)
+    warm = _benchmark_script("campaign_warm", monkeypatch)
     nominal = load_vehicle(default_vehicle_path())
     case = draw_scenario(2026, 7, nominal, 12.0)
     earlier = warm.earlier_drives(case, 7, nominal)

@@ -141,13 +141,15 @@ def test_scenario_vehicle_path_in_shipped_files_resolves_from_repo_root():
 def test_truth_difference_keys_default_to_the_vehicle_file():
     ls = load_scenario_string(MINIMAL)
     s = ls.scenario
-    assert (s.wheel_radius_scale, s.stiffness_scale, s.tyre_slip_stiffness_n) == (1.0, 1.0, 0.0)
+    assert (s.wheel_radius_scale, s.stiffness_scale, s.engine_inertia_scale,
+            s.tyre_slip_stiffness_n) == (1.0, 1.0, 1.0, 0.0)
     assert ls.params == ls.nominal
 
 
 def test_truth_difference_keys_change_the_truth_not_the_nominal_vehicle():
     ls = load_scenario_string(MINIMAL + "wheel_radius_scale = 1.01\nstiffness_scale = 0.8\n"
-                              "tyre_slip_stiffness_n = 8.0e5\nmass_kg = 20000.0\n")
+                              "tyre_slip_stiffness_n = 8.0e5\nmass_kg = 20000.0\n"
+                              "engine_inertia_scale = 1.08\n")
     truth, nominal = ls.params, ls.nominal
     assert truth.vehicle.wheel_radius_m == pytest.approx(1.01 * nominal.vehicle.wheel_radius_m)
     assert truth.vehicle.mass_kg == 20000.0 and nominal.vehicle.mass_kg == 40000.0
@@ -157,6 +159,8 @@ def test_truth_difference_keys_change_the_truth_not_the_nominal_vehicle():
         [0.8 * t for t in nominal.clutch_damper.torque_nm])
     assert truth.clutch_damper.twist_rad == nominal.clutch_damper.twist_rad
     assert truth.damping_nm_s_rad == nominal.damping_nm_s_rad
+    assert truth.inertias_kg_m2.engine == pytest.approx(1.08 * nominal.inertias_kg_m2.engine)
+    assert truth.inertias_kg_m2.clutch == nominal.inertias_kg_m2.clutch
     assert ls.scenario.tyre_slip_stiffness_n == 8.0e5
 
 
@@ -166,6 +170,7 @@ def test_truth_difference_keys_change_the_truth_not_the_nominal_vehicle():
     ("stiffness_scale = 0.0\n", "stiffness_scale"),
     ("stiffness_scale = inf\n", "stiffness_scale"),
     ("tyre_slip_stiffness_n = -1.0\n", "tyre_slip_stiffness_n"),
+    ("engine_inertia_scale = 0.1\n", "engine_inertia_scale"),
 ])
 def test_truth_difference_keys_out_of_range_name_the_field(line, field):
     with pytest.raises(ConfigError, match=rf"<string>: {field}: "):
@@ -176,5 +181,6 @@ def test_onboard_code_never_reads_the_truth_difference_keys():
     onboard = repo_root() / "driveline_rt" / "onboard"
     for f in onboard.rglob("*.py"):
         text = f.read_text(encoding="utf-8")
-        for key in ("wheel_radius_scale", "stiffness_scale", "tyre_slip_stiffness_n"):
+        for key in ("wheel_radius_scale", "stiffness_scale", "engine_inertia_scale",
+                    "tyre_slip_stiffness_n"):
             assert key not in text, f"{f.name} reads {key}"

@@ -38,6 +38,9 @@ RANGES: dict[str, Any] = {
     "backlash_factor": (0.5, 2.0),  # truth backlash / the vehicle file's
     "wheel_radius_scale": (0.98, 1.02),
     "stiffness_scale": (0.8, 1.2),
+    # a flywheel variant, the fan's viscous clutch in or out, the ancillaries: drawn last, so
+    # that every other draw of a case is as before this key existed
+    "engine_inertia_scale": (0.9, 1.1),
     "tyre_slip_share": 0.5,  # share of cases with tyre slip
     "tyre_slip_stiffness_n": (5.0e5, 1.5e6),  # when on
     "torque_bias_pct": (-3.0, 3.0),  # of reference torque
@@ -56,10 +59,10 @@ SETTLE_S = 2.0  # steady pull first: evaluate skips the first 2 s of every run
 
 RESULT_COLUMNS = (
     "case", "scenario", "manoeuvre", "gear", "wheel_speed_source", "mass_kg", "backlash_factor",
-    "wheel_radius_scale", "stiffness_scale", "tyre_slip_stiffness_n", "torque_bias_pct",
-    "torque_scale_pct", "braking", "estimator", "torque_rms_pct_of_peak", "coverage",
-    "valid_fraction", "backlash_window_max_abs_err_nm", "slope_rms_pct_grade", "torque_peak_nm",
-    "error")
+    "wheel_radius_scale", "stiffness_scale", "engine_inertia_scale", "tyre_slip_stiffness_n",
+    "torque_bias_pct", "torque_scale_pct", "braking", "estimator", "torque_rms_pct_of_peak",
+    "coverage", "valid_fraction", "backlash_window_max_abs_err_nm", "slope_rms_pct_grade",
+    "torque_peak_nm", "error")
 
 
 # ---------------------------------------------------------------- drawing the scenarios
@@ -311,7 +314,7 @@ def draw_scenario(seed: int, index: int, nominal: VehicleParams,
     slip = round(_u(rng, RANGES["tyre_slip_stiffness_n"]), -3) if slip_on else 0.0
     backlash = nominal.backlash.half_rad * _u(rng, RANGES["backlash_factor"])
     source = str(rng.choice(RANGES["wheel_speed_source"]))
-    return {
+    doc = {
         "description": f"{kind}: campaign seed {seed} case {index}, gear {gear}, "
                        f"{mass / 1000:.0f} t, {source}",
         "vehicle": VEHICLE,
@@ -331,6 +334,8 @@ def draw_scenario(seed: int, index: int, nominal: VehicleParams,
                     "torque_scale_pct": round(_u(rng, RANGES["torque_scale_pct"]), 3),
                     "wheel_speed_source": source},
     }
+    doc["engine_inertia_scale"] = round(_u(rng, RANGES["engine_inertia_scale"]), 4)
+    return doc
 
 
 def write_scenarios(out_dir: Path, n: int, seed: int, nominal: VehicleParams,
@@ -389,6 +394,7 @@ def _case_facts(path: Path) -> dict[str, Any]:
         "mass_kg": ls.params.vehicle.mass_kg,
         "backlash_factor": ls.params.backlash.half_rad / nominal.backlash.half_rad,
         "wheel_radius_scale": s.wheel_radius_scale, "stiffness_scale": s.stiffness_scale,
+        "engine_inertia_scale": s.engine_inertia_scale,
         "tyre_slip_stiffness_n": s.tyre_slip_stiffness_n,
         "torque_bias_pct": s.sensors.torque_bias_pct,
         "torque_scale_pct": s.sensors.torque_scale_pct,

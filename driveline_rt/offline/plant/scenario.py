@@ -8,8 +8,10 @@ torque demand, road grade and service-brake torque, and the sensor settings (``[
 The overrides make the truth differ from the vehicle file the observer is designed on:
 ``mass_kg``, ``backlash_half_rad``, ``wheel_radius_scale`` (truth rolling radius = the file's ×
 this), ``stiffness_scale`` (every driveline and tyre stiffness, the clutch damper's
-characteristic included, × this) and ``tyre_slip_stiffness_n`` (the driven axle's longitudinal
-slip stiffness, N per unit slip; 0 = no slip). :attr:`LoadedScenario.params` is that truth;
+characteristic included, × this), ``engine_inertia_scale`` (the engine's inertia × this: a
+flywheel variant, a cooling fan whose viscous clutch is in, the ancillaries) and
+``tyre_slip_stiffness_n`` (the driven axle's longitudinal slip stiffness, N per unit slip;
+0 = no slip). :attr:`LoadedScenario.params` is that truth;
 :attr:`LoadedScenario.nominal` the vehicle file as written, which is what the ECUs are
 configured with (the ABS ECU turns wheel rotation into km/h with the file's radius).
 
@@ -85,6 +87,7 @@ class Scenario(BaseModel):
     # the truth unlike the vehicle file (default: no difference); the observer never reads them
     wheel_radius_scale: Annotated[float, Field(ge=0.8, le=1.2, allow_inf_nan=False)] = 1.0
     stiffness_scale: Annotated[float, Field(ge=0.2, le=5.0, allow_inf_nan=False)] = 1.0
+    engine_inertia_scale: Annotated[float, Field(ge=0.5, le=2.0, allow_inf_nan=False)] = 1.0
     tyre_slip_stiffness_n: Annotated[float, Field(ge=0.0, le=1e8, allow_inf_nan=False)] = 0.0
     initial_speed_kmh: NonNegative = 0.0
     gears: list[tuple[NonNegative, Annotated[int, Field(ge=0)]]] = Field(min_length=1)
@@ -143,10 +146,12 @@ def truth_params(nominal: VehicleParams, scenario: Scenario) -> VehicleParams:
                  if v is not None}
     if overrides:
         params = params.with_overrides(**overrides)
-    if scenario.wheel_radius_scale == 1.0 and scenario.stiffness_scale == 1.0:
+    if (scenario.wheel_radius_scale == 1.0 and scenario.stiffness_scale == 1.0
+            and scenario.engine_inertia_scale == 1.0):
         return params
     data = params.model_dump()
     data["vehicle"]["wheel_radius_m"] *= scenario.wheel_radius_scale
+    data["inertias_kg_m2"]["engine"] *= scenario.engine_inertia_scale
     ks = scenario.stiffness_scale
     data["stiffness_nm_rad"] = {k: v * ks for k, v in data["stiffness_nm_rad"].items()}
     data["clutch_damper"]["torque_nm"] = [v * ks for v in data["clutch_damper"]["torque_nm"]]
