@@ -629,12 +629,14 @@ def test_the_torque_offset_is_learned_only_in_backlash_mode_and_never_by_the_bas
 
 def _free_engine_run(obs: HybridObserver, offset_nm: float, scale: float = 0.0,
                      ticks: int = 20, torque_end_nm: float = -250.0, grip_nm_s: float = 0.0,
-                     grip_after: int = 10**9, end: bool = True) -> None:
-    """An AMT's neutral: the engine (the table's J and b alone) follows a true torque that
-    goes from 0 toward ``torque_end_nm`` (a 40 ms lag); the claimed torque is off by
-    ``offset_nm + scale · claimed``; from tick ``grip_after`` a clutch closing adds a torque
-    ramping at ``grip_nm_s``. Ends with the driveline coupled again if ``end``."""
+                     grip_after: int = 10**9, end: bool = True,
+                     inertia_scale: float = 1.0) -> None:
+    """An AMT's neutral: the engine (the table's J × ``inertia_scale`` and b alone) follows a
+    true torque that goes from 0 toward ``torque_end_nm`` (a 40 ms lag); the claimed torque is
+    off by ``offset_nm + scale · claimed``; from tick ``grip_after`` a clutch closing adds a
+    torque ramping at ``grip_nm_s``. Ends with the driveline coupled again if ``end``."""
     j, b, dt = TABLE.engine_inertia_kg_m2, TABLE.engine_loss_nm_s_rad, TABLE.period_s
+    j *= inertia_scale
     we, u, grip = 150.0, 0.0, 0.0
     inp = ObserverInputs(wheel_speed_rad_s=10.0, gear=0, valid=True, clutch_open=True,
                          engine_speed_new=True, wheel_speed_new=True)
@@ -658,37 +660,59 @@ def _claimed_error(obs: HybridObserver, claimed_nm: float) -> float:
 
 
 def test_the_torque_offset_is_measured_on_the_free_engine_while_an_amt_synchronises():
+    """An upshift's neutral (J ω̇ < 0 near −250 N m) and a downshift's rev-up (J ω̇ > 0 up to
+    1.5 kN m) together pin an EEC1 offset at every torque."""
     obs = HybridObserver(TABLE)
-    _free_engine_run(obs, offset_nm=45.0)
-    assert obs.torque_offset_nm_est == pytest.approx(45.0, abs=5.0)
-    upshift = HybridObserver(TABLE)  # the same where the engine is braked harder
-    _free_engine_run(upshift, offset_nm=-60.0, torque_end_nm=-400.0, ticks=30)
-    assert upshift.torque_offset_nm_est == pytest.approx(-60.0, abs=5.0)
+    _free_engine_run(obs, offset_nm=45.0, ticks=30)
+    assert 0.0 < obs.torque_offset_nm_est < 45.0  # one neutral: shared with the inertia
+    _free_engine_run(obs, offset_nm=45.0, torque_end_nm=1500.0)
+    for claimed in (-250.0, 300.0, 1200.0):
+        assert _claimed_error(obs, claimed) == pytest.approx(45.0, abs=6.0)
+
+
+def test_an_engine_heavier_than_the_file_is_not_learned_as_an_eec1_error(monkeypatch):
+    """The truth's engine 10 % heavier than the table's, EEC1 exact: in a free phase that is
+    10 % of J ω̇. The filter's third state takes it once an upshift and a rev-up have been
+    seen, where taken as EEC1's error it would be applied in contact (FREE_P_INERTIA)."""
+    def learned_error() -> tuple[list[float], float]:
+        obs = HybridObserver(TABLE)
+        _free_engine_run(obs, offset_nm=0.0, ticks=30, inertia_scale=1.1)
+        _free_engine_run(obs, offset_nm=0.0, torque_end_nm=1500.0, inertia_scale=1.1)
+        return [_claimed_error(obs, c) for c in (-250.0, 300.0, 1200.0)], obs._fe_dj
+
+    errors, dj = learned_error()
+    assert all(abs(e) < 10.0 for e in errors) and 0.06 < dj < 0.12
+    monkeypatch.setattr(observer_mod, "FREE_P_INERTIA", 0.0)  # the filter without it
+    errors, _ = learned_error()
+    assert abs(errors[0]) > 25.0 and abs(errors[2]) > 25.0
 
 
 def test_a_rev_up_and_an_upshift_split_the_eec1_error_into_offset_and_scale():
     """Claimed − true = 30 N m + 3 % of the claimed torque. A downshift's rev-up, 0.8-1.5 kN m
     claimed, measures some 66 N m, which the estimate then has near 1.2 kN m, shared between
-    offset and scale; an upshift's neutral near −250 N m then tells the two apart."""
+    offset, scale and the inertia; an upshift's neutral near −250 N m then tells the offset
+    apart (at 300 N m the error is 39 N m)."""
     obs = HybridObserver(TABLE)
     _free_engine_run(obs, offset_nm=30.0, scale=0.03, torque_end_nm=1500.0)
-    assert _claimed_error(obs, 1200.0) == pytest.approx(30.0 + 0.03 * 1200.0, abs=8.0)
+    assert 20.0 < _claimed_error(obs, 1200.0) < 30.0 + 0.03 * 1200.0  # the rest: inertia
     assert 0.0 < obs.torque_offset_nm_est < 60.0 and obs.torque_scale_est > 0.0
     _free_engine_run(obs, offset_nm=30.0, scale=0.03, torque_end_nm=-250.0, ticks=30)
-    for claimed in (-250.0, 300.0, 1200.0):
-        assert _claimed_error(obs, claimed) == pytest.approx(30.0 + 0.03 * claimed, abs=8.0)
-    assert 0.01 < obs.torque_scale_est < 0.04
+    assert _claimed_error(obs, 300.0) == pytest.approx(30.0 + 0.03 * 300.0, abs=6.0)
+    assert 0.0 < obs.torque_scale_est < 0.04
+    assert _claimed_error(obs, -250.0) < _claimed_error(obs, 1200.0)
 
 
 def test_a_clutch_gripping_again_is_left_out_of_the_free_engine_offset():
+    clean = HybridObserver(TABLE)
+    _free_engine_run(clean, offset_nm=45.0, ticks=30)
     obs = HybridObserver(TABLE)
     _free_engine_run(obs, offset_nm=45.0, ticks=30, grip_nm_s=8000.0, grip_after=18)
-    assert obs.torque_offset_nm_est == pytest.approx(45.0, abs=5.0)
+    assert obs.torque_offset_nm_est == pytest.approx(clean.torque_offset_nm_est, abs=4.0)
     # ... and the grip alone would have taught something else: it is the check that helps
     every = HybridObserver(TABLE)
     _free_engine_run(every, offset_nm=45.0, ticks=30, grip_nm_s=8000.0, grip_after=18,
                      end=False)  # the phase's chunks, not yet judged
-    mean = sum(o for o, _, _ in every._fe_chunks) / len(every._fe_chunks)
+    mean = sum(c[0] for c in every._fe_chunks) / len(every._fe_chunks)
     assert abs(mean - 45.0) > 20.0
 
 

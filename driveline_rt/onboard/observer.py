@@ -179,7 +179,8 @@ FREE_MIN_CHUNKS = 2
 #: The error is taken as an offset and a scale, claimed − true = β + s · claimed (J1939's
 #: percent torque is a model's, off in both), and a run is one measurement of it at the run's
 #: mean torque: an upshift's at −250 N m, a downshift's rev-up at up to full torque. A Kalman
-#: filter on (β, s) splits each between them, from these prior standard deviations (N m, -)
+#: filter on (β, s) (and δ, below) splits each between them, from these prior standard
+#: deviations (N m, -)
 #: and this measurement noise (N m; a run's chunks scatter by 5-15 N m in the shipped 1 -> 6
 #: upshift). Against learning only an offset, from runs below 600 N m (seeds 2026, 7, 4242,
 #: 31337, sum of the 800 hybrid RMS changes in points of peak): -120 with this split, -89
@@ -187,19 +188,34 @@ FREE_MIN_CHUNKS = 2
 FREE_P_BIAS_NM = 69.0
 FREE_P_SCALE = 0.03
 FREE_R_NM = 15.0
+#: The engine's inertia is the vehicle file's, and a truck's is not: a flywheel variant, a fan
+#: whose viscous clutch is in. Its error δ shows in a free phase as δ · J ω̇ (some −600 N m in
+#: an upshift: 10 % is 60 N m), which taken as EEC1's error would be applied in contact, where
+#: J ω̇ is not there. So the filter carries δ as a third state, of this prior standard
+#: deviation (relative), and a run's J ω̇ is its third regressor: an upshift (J ω̇ < 0 at low
+#: torque) and a rev-up (> 0 at high torque) tell it apart from the offset and the scale.
+#: Upshifts alone do not: each is then shared between δ and β by their priors. Chosen on the
+#: shift and coast cases of seeds 2026, 7 and 4242 with the truth's engine inertia drawn
+#: 0.9-1.1× (190 cases, sum of hybrid RMS changes against the (β, s) filter, points of peak):
+#: 0.1 −43, 0.15 −42, 0.058 (the draw's own deviation) −12 on seed 2026 alone, no learning
+#: from the free engine at all −30. Where the truth's inertia is the file's (seed 2026's 69)
+#: it gives back 7 of the 45 points the (β, s) filter won there.
+FREE_P_INERTIA = 0.1
 #: The scale estimate stays within this.
 SCALE_MAX = 0.05
 
 
-def _longest_agreeing_run(chunks: list[tuple[float, float, float]]
-                          ) -> list[tuple[float, float, float]]:
-    """The longest run of consecutive chunks (error, length, torque) whose errors stay within
-    FREE_AGREE_NM of the run's mean so far; a run a chunk broke loses its last chunk."""
-    best: list[tuple[float, float, float]] = []
-    run: list[tuple[float, float, float]] = []
+_Chunk = tuple[float, float, float, float]
+
+
+def _longest_agreeing_run(chunks: list[_Chunk]) -> list[_Chunk]:
+    """The longest run of consecutive chunks (error, length, torque, J ω̇) whose errors stay
+    within FREE_AGREE_NM of the run's mean so far; a run a chunk broke loses its last chunk."""
+    best: list[_Chunk] = []
+    run: list[_Chunk] = []
     for c in (*chunks, None):  # None: the phase's end breaks no run
         if c is not None and run:
-            mean = sum(o * t for o, t, _ in run) / sum(t for _, t, _ in run)
+            mean = sum(c_[0] * c_[1] for c_ in run) / sum(c_[1] for c_ in run)
             if -FREE_AGREE_NM < c[0] - mean < FREE_AGREE_NM:
                 run.append(c)
                 continue
@@ -368,13 +384,13 @@ class HybridObserver:
                  "_div_e", "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_early_leave",
                  "_early_n", "_early_ref", "_early_run", "_early_sgn", "_early_stay", "_early_win",
                  "_early_x2", "_eps", "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_fe_b",
-                 "_fe_chunk_ticks", "_fe_chunks", "_fe_int", "_fe_j", "_fe_n", "_fe_on", "_fe_p",
-                 "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears", "_imp_n", "_imp_run", "_imp_sum",
-                 "_init_stay", "_inv_ratio", "_last_torque", "_learn_sign", "_learn_sum",
-                 "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init", "_r2",
-                 "_reengaging", "_res_prev", "_roll", "_scale", "_settle", "_slip_a", "_slip_f",
-                 "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run", "_stuck_a",
-                 "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out",
+                 "_fe_chunk_ticks", "_fe_chunks", "_fe_dj", "_fe_int", "_fe_j", "_fe_n", "_fe_on",
+                 "_fe_p", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears", "_imp_n", "_imp_run",
+                 "_imp_sum", "_init_stay", "_inv_ratio", "_last_torque", "_learn_sign",
+                 "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
+                 "_r2", "_reengaging", "_res_prev", "_roll", "_scale", "_settle", "_slip_a",
+                 "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run",
+                 "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out",
                  "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled",
                  "_x1_prev", "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets",
                  "table", "x")
@@ -467,7 +483,9 @@ class HybridObserver:
         # learned EEC1 scale error, claimed − true = β + s · claimed (FREE_P_*)
         self._scale = 0.0
         # the covariance of (β, s) the free-engine runs know: P_ββ, P_βs, P_ss
-        self._fe_p = [FREE_P_BIAS_NM ** 2, 0.0, FREE_P_SCALE ** 2]
+        # the covariance of (β, s, δ), upper triangle by rows: ββ βs βδ ss sδ δδ
+        self._fe_p = [FREE_P_BIAS_NM ** 2, 0.0, 0.0, FREE_P_SCALE ** 2, 0.0, FREE_P_INERTIA ** 2]
+        self._fe_dj = 0.0  # δ, the engine inertia's relative error (learned, never applied)
         # the current backlash stay's offset errors, taken in when it ends at a stop: a stay
         # that never ends (the model in backlash mode, the truth in contact on a stop: its
         # engine innovation is the shaft torque) or ends in a restart teaches nothing
@@ -479,7 +497,8 @@ class HybridObserver:
         self._bias_void = False  # the loop missed ticks in this stay: it teaches nothing
         # the free engine while an AMT synchronises (FREE_*): its inertia (0: not learned),
         # the chunk being summed (engine speed at its start, NaN until one arrives; ∫(u − b ω)
-        # dt; Σu; ticks) and the phase's finished chunks (offset, length s, mean torque)
+        # dt; Σu; ticks) and the phase's finished chunks (offset, length s, mean torque,
+        # mean J ω̇)
         ji, bi = table.engine_inertia_kg_m2, table.engine_loss_nm_s_rad
         self._fe_j = ji if hybrid and _isfinite(ji) and _isfinite(bi) else 0.0
         self._fe_b = bi if self._fe_j else 0.0
@@ -491,7 +510,7 @@ class HybridObserver:
         self._fe_v = 0.0  # the previous tick's u − b ω
         self._fe_n = -1  # ticks in the open chunk, -1: none open
         self._fe_sums = [0.0] * 5  # the chunk's engine speeds: n, Σt, Σt², Σr, Σt r
-        self._fe_chunks: list[tuple[float, float, float]] = []
+        self._fe_chunks: list[_Chunk] = []
         self._stuck_a = table.period_s / STUCK_TIME_S
         self._stuck_du = STUCK_STEADY_NM_S * table.period_s
         self._new_stay()
@@ -1226,8 +1245,10 @@ class HybridObserver:
         if self._fe_n >= self._fe_chunk_ticks and sm[0] >= 3.0:
             den = sm[0] * sm[2] - sm[1] * sm[1]
             if den > 0.0:
-                slope = (sm[0] * sm[4] - sm[1] * sm[3]) / den
-                self._fe_chunks.append((-self._fe_j * slope, t, self._fe_u / self._fe_n))
+                error = -self._fe_j * (sm[0] * sm[4] - sm[1] * sm[3]) / den
+                # J ω̇ = (u − b ω) − error, both as the chunk's means
+                self._fe_chunks.append((error, t, self._fe_u / self._fe_n,
+                                        self._fe_int / t - error))
             self._free_engine_restart(we)  # this speed starts the next chunk too
 
     def _free_engine_restart(self, we: float) -> None:
@@ -1245,18 +1266,22 @@ class HybridObserver:
         self._fe_chunks.clear()
         if len(run) < FREE_MIN_CHUNKS:
             return
-        t_run = sum(t for _, t, _ in run)
-        error = sum(o * t for o, t, _ in run) / t_run
-        u = sum(c * t for _, t, c in run) / t_run
-        pb, pbs, ps = self._fe_p
-        h0 = pb + u * pbs  # P hᵀ, h = [1, u]
-        h1 = pbs + u * ps
-        sv = h0 + u * h1 + FREE_R_NM * FREE_R_NM
-        k0, k1 = h0 / sv, h1 / sv
-        innovation = error - (self._beta + self._scale * u)
+        t_run = sum(c[1] for c in run)
+        error = sum(c[0] * c[1] for c in run) / t_run
+        u = sum(c[2] * c[1] for c in run) / t_run
+        a = sum(c[3] * c[1] for c in run) / t_run
+        pbb, pbs, pbd, pss, psd, pdd = self._fe_p
+        ph0 = pbb + u * pbs + a * pbd  # P hᵀ, h = [1, u, J ω̇]
+        ph1 = pbs + u * pss + a * psd
+        ph2 = pbd + u * psd + a * pdd
+        sv = ph0 + u * ph1 + a * ph2 + FREE_R_NM * FREE_R_NM
+        k0, k1, k2 = ph0 / sv, ph1 / sv, ph2 / sv
+        innovation = error - (self._beta + self._scale * u + self._fe_dj * a)
         self.set_torque_offset(self._beta + k0 * innovation)
         self.set_torque_scale(self._scale + k1 * innovation)
-        self._fe_p[:] = (pb - k0 * h0, pbs - k0 * h1, ps - k1 * h1)
+        self._fe_dj += k2 * innovation
+        self._fe_p[:] = (pbb - k0 * ph0, pbs - k0 * ph1, pbd - k0 * ph2,
+                         pss - k1 * ph1, psd - k1 * ph2, pdd - k2 * ph2)
 
     def _track_slope_decoupled(self, inp: ObserverInputs, ww: float) -> None:
         """With no torque through the driveline the wheel side rolls freely: keep estimating the
