@@ -215,7 +215,7 @@ def _longest_agreeing_run(chunks: list[_Chunk]) -> list[_Chunk]:
     run: list[_Chunk] = []
     for c in (*chunks, None):  # None: the phase's end breaks no run
         if c is not None and run:
-            mean = sum(c_[0] * c_[1] for c_ in run) / sum(c_[1] for c_ in run)
+            mean = sum(x[0] * x[1] for x in run) / sum(x[1] for x in run)
             if -FREE_AGREE_NM < c[0] - mean < FREE_AGREE_NM:
                 run.append(c)
                 continue
@@ -482,8 +482,8 @@ class HybridObserver:
         self._beta = 0.0
         # learned EEC1 scale error, claimed − true = β + s · claimed (FREE_P_*)
         self._scale = 0.0
-        # the covariance of (β, s) the free-engine runs know: P_ββ, P_βs, P_ss
-        # the covariance of (β, s, δ), upper triangle by rows: ββ βs βδ ss sδ δδ
+        # the covariance of (β, s, δ) the free-engine runs know, upper triangle by rows:
+        # ββ βs βδ ss sδ δδ
         self._fe_p = [FREE_P_BIAS_NM ** 2, 0.0, 0.0, FREE_P_SCALE ** 2, 0.0, FREE_P_INERTIA ** 2]
         self._fe_dj = 0.0  # δ, the engine inertia's relative error (learned, never applied)
         # the current backlash stay's offset errors, taken in when it ends at a stop: a stay
