@@ -46,6 +46,16 @@ def test_drawing_is_deterministic_per_seed_and_case(nominal):
     assert len({json.dumps(d, sort_keys=True) for d in a}) == 20
 
 
+def test_a_new_truth_key_leaves_a_cases_earlier_draws_as_they_were(nominal):
+    """``engine_inertia_scale`` is drawn after everything else: seed 2026's case 5 is the truck
+    and drive the campaigns of sessions 12-14 ran (accuracy.md: gear 8, EEC1 bias +61 N m)."""
+    d = draw_scenario(2026, 5, nominal, 12.0)
+    assert (d["seed"], d["mass_kg"], d["backlash_half_rad"], d["stiffness_scale"]) == (
+        1945590971, 27428.0, 0.05742, 0.979)
+    assert d["sensors"]["torque_bias_pct"] == 2.652 and d["gears"][0][1] == 8
+    assert d["engine_inertia_scale"] != 1.0
+
+
 def test_drawn_scenarios_load_and_stay_within_the_ranges(nominal):
     drawn = [draw_scenario(11, k, nominal) for k in range(120)]
     alpha = nominal.backlash.half_rad
