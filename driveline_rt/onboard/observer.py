@@ -197,9 +197,10 @@ FREE_R_NM = 15.0
 #: Upshifts alone do not: each is then shared between δ and β by their priors. Chosen on the
 #: shift and coast cases of seeds 2026, 7 and 4242 with the truth's engine inertia drawn
 #: 0.9-1.1× (190 cases, sum of hybrid RMS changes against the (β, s) filter, points of peak):
-#: 0.1 −43, 0.15 −42, 0.058 (the draw's own deviation) −12 on seed 2026 alone, no learning
-#: from the free engine at all −30. Where the truth's inertia is the file's (seed 2026's 69)
-#: it gives back 7 of the 45 points the (β, s) filter won there.
+#: 0.1 −43, 0.15 −42, 0.2 −47 (but +1 on seed 31337, where 0.1 is −8), 0.058 (the draw's
+#: own deviation) −12 on seed 2026 alone, no learning from the free engine at all −30. Where
+#: the truth's inertia is the file's (seed 2026's 69) it gives back 7 of the 45 points the
+#: (β, s) filter won there.
 FREE_P_INERTIA = 0.1
 #: The scale estimate stays within this.
 SCALE_MAX = 0.05
