@@ -20,6 +20,7 @@ import pytest
 
 from driveline_rt.cli import main
 from driveline_rt.offline.calibrate.backlash import contact_levels
+from driveline_rt.offline.calibrate.engine_inertia import identify_engine_inertia
 from driveline_rt.offline.calibrate.mode1 import file_mode1_hz, fit_ringing
 from driveline_rt.offline.calibrate.signals import LogSignals
 from driveline_rt.offline.calibrate.speed_ratio import identify_radius
@@ -44,7 +45,7 @@ def _signals(n: int, period: float = 0.01, **cols) -> LogSignals:
             "wheel_speed_rad_s": np.full(n, 10.0), "gear": np.full(n, 8),
             "gear_ratio": np.full(n, math.nan), "coupled": np.ones(n, bool),
             "valid": np.ones(n, bool), "engine_speed_new": np.ones(n, bool),
-            "wheel_speed_new": np.ones(n, bool)}
+            "wheel_speed_new": np.ones(n, bool), "clutch_open": np.zeros(n, bool)}
     full.update(cols)
     return LogSignals(source="synthetic", period_s=period, wheel_radius_m=0.522, t_s=t,
                       frames=n, **full)
@@ -127,6 +128,72 @@ def test_torque_bias_is_what_the_engine_claims_beyond_its_loss_at_idle():
     assert est.value == pytest.approx(23.0, abs=0.5) and est.segments == 1
 
 
+def _free_engine_signals(base, j_true: float, bias_nm: float, ends_nm=(-250.0, 1500.0, -300.0)
+                         ) -> LogSignals:
+    """AMT neutrals of an engine of inertia ``j_true``: the true torque goes from 0 toward each
+    end (40 ms lag) over 0.3 s, EEC1 claims it plus ``bias_nm``; 0.5 s coupled between."""
+    dt, b = 0.01, base.losses_nm_s_rad.engine
+    w = 150.0
+    cols: dict[str, list] = {"engine_torque_nm": [], "engine_speed_rad_s": [], "clutch_open": [],
+                             "gear": []}
+    for end in ends_nm:
+        for phase, ticks in ((False, 50), (True, 30)):
+            u = 0.0
+            for _ in range(ticks):
+                cols["engine_torque_nm"].append(u + bias_nm)
+                cols["engine_speed_rad_s"].append(w)
+                cols["clutch_open"].append(phase)
+                cols["gear"].append(0 if phase else 4)
+                for _ in range(50):  # the engine over the tick, fine steps
+                    if phase:
+                        u += (end - u) * (dt / 50) / 0.04
+                        w += (u - b * w) / j_true * dt / 50
+    cols["gear"] += [4] * 10  # the last neutral synchronises too
+    cols["engine_torque_nm"] += [0.0] * 10
+    cols["engine_speed_rad_s"] += [w] * 10
+    cols["clutch_open"] += [False] * 10
+    return _signals(len(cols["gear"]), **{k: np.asarray(v) for k, v in cols.items()})
+
+
+def test_engine_inertia_comes_from_the_free_engine_of_an_amts_neutrals():
+    base = load_vehicle(BASE)
+    j_true = 1.08 * base.inertias_kg_m2.engine
+    sig = _free_engine_signals(base, j_true, bias_nm=30.0)
+    est = identify_engine_inertia([sig], base, 30.0)
+    assert est.value == pytest.approx(j_true, rel=0.01) and est.segments == 3
+    unknown = identify_engine_inertia([sig], base, None)  # no idle: the offset is not known
+    assert unknown.ok and "taken as 0" in unknown.notes[-1]
+    assert identify_engine_inertia([_signals(500)], base, 0.0).missing  # never free
+    # the last neutral is a shift into neutral: no gear after it, the clutch may close on the
+    # input shaft, so it is left out
+    from dataclasses import replace
+    gear = sig.gear.copy()
+    gear[-10:] = 0
+    assert identify_engine_inertia([replace(sig, gear=gear)], base, 30.0).segments == 2
+
+
+def test_engine_inertia_of_a_simulated_truck_comes_through_the_can_log_of_its_upshifts(
+        repo_root, tmp_path):
+    """The shipped 1 -> 6 upshift on a truck whose engine is 8 % heavier than the file says,
+    through simulate's candump log and the service's own decoding."""
+    from driveline_rt.offline.calibrate.signals import decode_log
+    from driveline_rt.params import default_config_dir
+    from driveline_rt.service_config import load_service_config
+
+    base = load_vehicle(repo_root / BASE)
+    text = (repo_root / "config/scenarios/upshift_1_to_6.toml").read_text()
+    text = re.sub(r'^vehicle = .*$', f'vehicle = "{repo_root / BASE}"', text, flags=re.M)
+    text = re.sub(r"^seed = (.*)$", r"seed = \1\nengine_inertia_scale = 1.08", text, flags=re.M)
+    (tmp_path / "up.toml").write_text(text)
+    log = tmp_path / "up.log"
+    assert main(["simulate", "--scenario", str(tmp_path / "up.toml"), "--log", str(log)]) == 0
+    cfg = load_service_config(default_config_dir() / "service.toml")
+    sig = decode_log(log, cfg, base.vehicle.wheel_radius_m)
+    est = identify_engine_inertia([sig], base, 0.0)
+    assert est.value == pytest.approx(1.08 * base.inertias_kg_m2.engine, rel=0.01)
+    assert est.segments >= 3 and est.stderr < 0.01 * est.value
+
+
 # --- bad logs ----------------------------------------------------------------------------------
 def _write(path: Path, lines: list[str]) -> Path:
     path.write_text("".join(f"{x}\n" for x in lines), encoding="ascii")
@@ -148,7 +215,7 @@ def test_a_log_with_nothing_to_identify_exits_2_listing_every_missing_estimate(
     assert "idle_bus.log: nothing to identify from" in err
     for key in ("wheel_radius_m", "gear_ratio_errors", "mass_kg", "rolling_resistance",
                 "drag_area_m2", "mode1_hz", "stiffness_scale", "backlash_half_rad",
-                "torque_bias_nm"):
+                "torque_bias_nm", "engine_inertia_kg_m2"):
         assert re.search(rf"^  {key}: \S", err, re.M), key
 
 
@@ -208,7 +275,8 @@ def calibrated(other_truck, repo_root):
 def test_every_key_has_value_stderr_and_segments(calibrated):
     est, _ = calibrated
     for key in ("wheel_radius_m", "gear_ratio_errors", "mass_kg", "mode1_hz", "stiffness_scale",
-                "backlash_half_rad", "torque_bias_nm", "rolling_resistance"):
+                "backlash_half_rad", "torque_bias_nm", "rolling_resistance",
+                "engine_inertia_kg_m2"):
         assert set(est[key]) >= {"value", "stderr", "segments"}, key
         assert est[key]["value"] is not None and est[key]["segments"] >= 1, key
     # the coasts of this drive span too few speeds for drag: said, not made up
@@ -229,6 +297,10 @@ def test_calibration_drive_meets_the_issue_tolerances(other_truck, calibrated):
     assert abs(est["torque_bias_nm"]["value"] - TRUE["torque_bias_pct"] / 100 * t_ref) \
         < 0.01 * t_ref
     assert est["stiffness_scale"]["value"] == pytest.approx(TRUE["stiffness_scale"], rel=0.05)
+    # its two upshifts (4 -> 6 -> 8); the shift into neutral at the end is no synchronisation
+    assert est["engine_inertia_kg_m2"]["value"] == pytest.approx(truth.inertias_kg_m2.engine,
+                                                                 rel=0.01)
+    assert est["engine_inertia_kg_m2"]["segments"] == 2
 
 
 def test_written_vehicle_file_carries_the_values_with_their_evidence(calibrated, repo_root):
@@ -273,6 +345,6 @@ def test_check_log_says_which_estimates_the_log_supports(in_repo, other_truck, c
     code = main(["check", "--log", str(other_truck[2])])
     out = capsys.readouterr().out
     assert code == 0
-    m = re.search(r"calibration: this log supports (\d) of 9 estimates", out)
+    m = re.search(r"calibration: this log supports (\d+) of 10 estimates", out)
     assert m and int(m.group(1)) >= 8
     assert re.search(r"^  missing drag_area_m2: the coast-downs span only", out, re.M)

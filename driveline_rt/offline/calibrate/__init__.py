@@ -2,8 +2,9 @@
 
 Pure functions over decoded signal arrays (:mod:`.signals` decodes a log with the service's own
 decoder), one module per group of estimates: :mod:`.speed_ratio` (rolling radius, gear
-ratios), :mod:`.torque_bias` (EEC1 offset at idle), :mod:`.mass` (mass, road load, the bias
-from traction), :mod:`.mode1` (first mode, stiffness factor), :mod:`.backlash`. They run in
+ratios), :mod:`.torque_bias` (EEC1 offset at idle), :mod:`.engine_inertia` (the engine's
+inertia from an AMT's neutrals), :mod:`.mass` (mass, road load, the bias from traction),
+:mod:`.mode1` (first mode, stiffness factor), :mod:`.backlash`. They run in
 that order, each using what the earlier ones found; what a log cannot support is reported as
 missing with the reason, never filled in.
 """
@@ -14,6 +15,7 @@ from dataclasses import dataclass, field
 
 from driveline_rt.errors import DrivelineError
 from driveline_rt.offline.calibrate.backlash import identify_backlash
+from driveline_rt.offline.calibrate.engine_inertia import identify_engine_inertia
 from driveline_rt.offline.calibrate.estimate import Estimate
 from driveline_rt.offline.calibrate.mass import identify_mass, identify_road_load
 from driveline_rt.offline.calibrate.mode1 import identify_mode1
@@ -24,7 +26,8 @@ from driveline_rt.params import VehicleParams
 
 #: The JSON keys of ``calibrate --json``, in report order.
 KEYS = ("wheel_radius_m", "gear_ratio_errors", "mass_kg", "rolling_resistance", "drag_area_m2",
-        "mode1_hz", "stiffness_scale", "backlash_half_rad", "torque_bias_nm")
+        "mode1_hz", "stiffness_scale", "backlash_half_rad", "torque_bias_nm",
+        "engine_inertia_kg_m2")
 
 
 @dataclass
@@ -61,6 +64,8 @@ def apply_estimates(base: VehicleParams, est: dict[str, Estimate]) -> VehiclePar
         s = est["stiffness_scale"].value
         data["stiffness_nm_rad"] = {k: v * s for k, v in data["stiffness_nm_rad"].items()}
         data["clutch_damper"]["torque_nm"] = [v * s for v in data["clutch_damper"]["torque_nm"]]
+    if est["engine_inertia_kg_m2"].ok:
+        data["inertias_kg_m2"]["engine"] = est["engine_inertia_kg_m2"].value
     if est["backlash_half_rad"].ok and est["backlash_half_rad"].value > 0.0:
         data["backlash"]["half_rad"] = est["backlash_half_rad"].value
     errs = est["gear_ratio_errors"]
@@ -85,6 +90,8 @@ def calibrate(signals: list[LogSignals], base: VehicleParams) -> CalibrationResu
     r = est["wheel_radius_m"].value if est["wheel_radius_m"].ok else base.vehicle.wheel_radius_m
     ratios = _bus_ratios(signals, base, r)
     bias = identify_bias_at_idle(signals, base)
+    est["engine_inertia_kg_m2"] = identify_engine_inertia(signals, base,
+                                                          bias.value if bias.ok else None)
     est["mass_kg"], bias_motion = identify_mass(signals, base.model_copy(), r, ratios,
                                                 bias.value if bias.ok else None)
     est["torque_bias_nm"] = bias if bias.ok or bias_motion is None else bias_motion

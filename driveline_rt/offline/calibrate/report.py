@@ -19,6 +19,7 @@ _WHAT = {
     "stiffness_scale": "factor on the file's stiffnesses [-]",
     "backlash_half_rad": "backlash half size, wheel side [rad]",
     "torque_bias_nm": "EEC1 torque offset [N m]",
+    "engine_inertia_kg_m2": "engine inertia incl. flywheel [kg m²]",
 }
 
 
@@ -36,7 +37,8 @@ def _base_value(res: CalibrationResult, key: str) -> str:
             "drag_area_m2": f"{b.vehicle.drag_area_m2:.5g}",
             "stiffness_scale": "1",
             "backlash_half_rad": f"{b.backlash.half_rad:.5g}",
-            "torque_bias_nm": "0"}.get(key, "")
+            "torque_bias_nm": "0",
+            "engine_inertia_kg_m2": f"{b.inertias_kg_m2.engine:.5g}"}.get(key, "")
 
 
 def write_report(res: CalibrationResult, signals: list[LogSignals], path: Path,

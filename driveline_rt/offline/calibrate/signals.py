@@ -25,7 +25,8 @@ from driveline_rt.service_config import LoadedServiceConfig
 from driveline_rt.signals import ObserverInputs
 
 _FIELDS = ("t_s", "engine_torque_nm", "engine_speed_rad_s", "wheel_speed_rad_s", "gear",
-           "gear_ratio", "coupled", "valid", "engine_speed_new", "wheel_speed_new")
+           "gear_ratio", "coupled", "valid", "engine_speed_new", "wheel_speed_new",
+           "clutch_open")
 
 
 @dataclass(frozen=True)
@@ -33,7 +34,8 @@ class LogSignals:
     """One log's sampled inputs (SI), ``period_s`` apart, plus where they came from.
 
     ``wheel_speed_rad_s`` is the bus's wheel speed divided by ``wheel_radius_m`` (the radius it
-    was decoded with); ``coupled`` and ``valid`` are the sampler's flags of the same name.
+    was decoded with); ``coupled``, ``valid`` and ``clutch_open`` are the sampler's flags of the
+    same name.
     """
 
     source: str
@@ -49,6 +51,7 @@ class LogSignals:
     valid: np.ndarray
     engine_speed_new: np.ndarray
     wheel_speed_new: np.ndarray
+    clutch_open: np.ndarray
     frames: int
 
     @property
@@ -85,7 +88,8 @@ def decode_log(path: Path, cfg: LoadedServiceConfig, wheel_radius_m: float, *,
             sample(next_tick, inputs)
             append((next_tick - t_origin, inputs.engine_torque_nm, inputs.engine_speed_rad_s,
                     inputs.wheel_speed_rad_s, inputs.gear, inputs.gear_ratio, inputs.coupled,
-                    inputs.valid, inputs.engine_speed_new, inputs.wheel_speed_new))
+                    inputs.valid, inputs.engine_speed_new, inputs.wheel_speed_new,
+                    inputs.clutch_open))
             n += 1
             next_tick = t_origin + (n + 1) * period
         if next_tick == math.inf:
@@ -95,7 +99,7 @@ def decode_log(path: Path, cfg: LoadedServiceConfig, wheel_radius_m: float, *,
         feed(*f)
     cols = list(zip(*rows, strict=True)) if rows else [()] * len(_FIELDS)
     arr = {name: np.asarray(c, dtype=float) for name, c in zip(_FIELDS, cols, strict=True)}
-    for name in ("coupled", "valid", "engine_speed_new", "wheel_speed_new"):
+    for name in ("coupled", "valid", "engine_speed_new", "wheel_speed_new", "clutch_open"):
         arr[name] = arr[name].astype(bool)
     arr["gear"] = arr["gear"].astype(int)
     return LogSignals(source=str(path), period_s=period, wheel_radius_m=wheel_radius_m,

@@ -74,6 +74,7 @@ def calibrated_vehicle_text(base_text: str, res: CalibrationResult) -> str:
             ("mass_kg", "vehicle", "mass_kg", b.vehicle.mass_kg),
             ("rolling_resistance", "vehicle", "rolling_resistance", b.vehicle.rolling_resistance),
             ("drag_area_m2", "vehicle", "drag_area_m2", b.vehicle.drag_area_m2),
+            ("engine_inertia_kg_m2", "inertias_kg_m2", "engine", b.inertias_kg_m2.engine),
             ("backlash_half_rad", "backlash", "half_rad", b.backlash.half_rad)):
         e = est[key]
         if e.ok and _value_of(c, section, field) != old:
