@@ -37,7 +37,8 @@ RADIUS_M = 0.5115
 TRUTH_KEYS = {"mass_kg": 33000.0, "backlash_half_rad": 0.05, "stiffness_scale": 0.8}
 BIAS_PCT = 1.5
 VALIDATION = ("tipin_gear4", "tipin_gear8", "upshift_1_to_6", "grade_profile")
-TOL = {"wheel_radius_m": 0.002, "mass_kg": 0.05, "mode1_hz": 0.05, "backlash_half_rad": 0.2}
+TOL = {"wheel_radius_m": 0.002, "mass_kg": 0.05, "mode1_hz": 0.05, "backlash_half_rad": 0.2,
+       "engine_inertia_kg_m2": 0.02}
 
 
 def _scenario(src: Path, vehicle: Path, out: Path) -> Path:
@@ -118,7 +119,8 @@ def main_bench(argv: list[str] | None = None) -> int:
     truth = {"wheel_radius_m": RADIUS_M, "mass_kg": TRUTH_KEYS["mass_kg"],
              "backlash_half_rad": TRUTH_KEYS["backlash_half_rad"],
              "stiffness_scale": TRUTH_KEYS["stiffness_scale"],
-             "torque_bias_nm": BIAS_PCT / 100.0 * t_ref}
+             "torque_bias_nm": BIAS_PCT / 100.0 * t_ref,
+             "engine_inertia_kg_m2": truth_params.inertias_kg_m2.engine}
     print(f"calibration drive {log.name}: calibrate incl. design {wall:.1f} s wall, "
           f"{cpu:.1f} s CPU")
     print(f"{'key':<20} {'truth':>10} {'identified':>12} {'± 1σ':>9} {'error':>9} "
