@@ -314,6 +314,12 @@ def test_written_vehicle_file_carries_the_values_with_their_evidence(calibrated,
     assert re.search(r"^# calibrate: drag_area_m2 not identified \(.*\): kept from the base file"
                      r"\ndrag_area_m2 = 5\.3 ", text, re.M)
     assert (out.parent / "gains_my_truck.json").is_file()
+    # the J it identified, and how well, reach the table the observer learns with
+    from driveline_rt.onboard.gain_table import load_table
+    table = load_table(out.parent / "gains_my_truck.json")
+    j = est["engine_inertia_kg_m2"]
+    assert table.engine_inertia_kg_m2 == pytest.approx(j["value"], rel=1e-5)
+    assert table.engine_inertia_rel_sd == pytest.approx(j["stderr"] / j["value"], rel=1e-2)
     assert (out.parent / "report.md").read_text().count("![") >= 3
 
 

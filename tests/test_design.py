@@ -153,6 +153,21 @@ def test_table_round_trip_is_exact(tmp_path, table):
     assert dumps_table(back) == dumps_table(table)
 
 
+def test_the_engine_inertias_uncertainty_is_in_the_table_only_when_given(tmp_path, capsys):
+    """``design --engine-inertia-sd`` (calibrate passes its own): the table carries it; without
+    it the key is absent and the value NaN (not known); a value out of (0, 1] is exit 2."""
+    known, unknown = tmp_path / "known.json", tmp_path / "unknown.json"
+    assert main(["design", "--out", str(known), "--engine-inertia-sd", "0.004"]) == 0
+    assert main(["design", "--out", str(unknown)]) == 0
+    assert load_table(known).engine_inertia_rel_sd == 0.004
+    assert math.isnan(load_table(unknown).engine_inertia_rel_sd)
+    assert "engine_inertia_rel_sd" not in json.loads(unknown.read_text())
+    capsys.readouterr()
+    assert main(["design", "--out", str(tmp_path / "bad.json"), "--engine-inertia-sd", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--engine-inertia-sd: 0.0:" in err and "Traceback" not in err
+
+
 def test_table_for_another_vehicle_is_refused(table):
     other = V.with_overrides(mass_kg=30000.0)
     with pytest.raises(GainTableMismatch, match=r"vehicle_hash: designed for vehicle"):

@@ -670,6 +670,18 @@ def test_the_torque_offset_is_measured_on_the_free_engine_while_an_amt_synchroni
         assert _claimed_error(obs, claimed) == pytest.approx(45.0, abs=6.0)
 
 
+def test_a_calibrated_engine_inertia_lets_one_upshift_pin_the_offset():
+    """A table whose J calibrate measured to 0.2 % (``engine_inertia_rel_sd``): the prior is
+    then FREE_P_INERTIA_CALIBRATED, and one upshift's neutral takes most of a 45 N m offset,
+    where an uncalibrated table shares it with the inertia."""
+    from dataclasses import replace
+    calibrated = HybridObserver(replace(TABLE, engine_inertia_rel_sd=0.002))
+    _free_engine_run(calibrated, offset_nm=45.0, ticks=30)
+    plain = HybridObserver(TABLE)
+    _free_engine_run(plain, offset_nm=45.0, ticks=30)
+    assert calibrated.torque_offset_nm_est > 40.0 > plain.torque_offset_nm_est
+
+
 def test_an_engine_heavier_than_the_file_is_not_learned_as_an_eec1_error(monkeypatch):
     """The truth's engine 10 % heavier than the table's, EEC1 exact: in a free phase that is
     10 % of J ω̇. The filter's third state takes it once an upshift and a rev-up have been

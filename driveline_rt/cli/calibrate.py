@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -58,8 +59,12 @@ def _do_calibrate(args: argparse.Namespace) -> int:
     write_calibrated_vehicle(args.vehicle, res, args.out)
     engine_period, wheel_period = message_periods(signals)
     gains = args.gains or args.out.with_name(f"gains_{args.out.stem}.json")
+    j = res.estimates["engine_inertia_kg_m2"]
+    # the learner's prior on J is how well calibrate knows it (observer, FREE_P_INERTIA_*)
+    j_sd = j.stderr / j.value if j.ok else math.nan
     design_cmd = (f"driveline-rt design --vehicle {args.out} --out {gains} "
-                  f"--engine-speed-period {engine_period:g} --wheel-speed-period {wheel_period:g}")
+                  f"--engine-speed-period {engine_period:g} --wheel-speed-period {wheel_period:g}"
+                  + (f" --engine-inertia-sd {j_sd:.3g}" if j.ok else ""))
     if args.report:
         from driveline_rt.offline.calibrate.report import write_report
 
@@ -83,7 +88,7 @@ def _do_calibrate(args: argparse.Namespace) -> int:
     cal = load_vehicle(args.out)
     settings = DesignSettings(period_s=cal.observer.period_s, engine_speed_period_s=engine_period,
                               wheel_speed_period_s=wheel_period)
-    write_table(design_table(cal, settings), gains)
+    write_table(design_table(cal, settings, engine_inertia_rel_sd=float(f"{j_sd:.3g}")), gains)
     print(f"gain table written to {gains} (as: {design_cmd})", file=out)
     return 0
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from driveline_rt.cli import paths
+from driveline_rt.errors import ConfigError
 from driveline_rt.offline.design.table import design_table, write_table
 from driveline_rt.onboard.gain_table import DesignSettings
 from driveline_rt.params import default_config_dir, default_vehicle_path, load_vehicle
@@ -24,6 +26,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="nominal period of the engine-speed message in s (EEC1; default 0.01)")
     p.add_argument("--wheel-speed-period", type=float, default=0.02,
                    help="nominal period of the wheel-speed message in s (HRW 0.02, EBC2 0.1)")
+    p.add_argument("--engine-inertia-sd", type=float, default=None, metavar="REL",
+                   help="how well the file's engine inertia is known, relative 1 sigma (calibrate "
+                        "passes its own; default: not known)")
     p.add_argument("--json", action="store_true", help="print the design summary as JSON")
     p.set_defaults(func=_do_design)
 
@@ -64,7 +69,12 @@ def _do_design(args: argparse.Namespace) -> int:
     settings = DesignSettings(period_s=args.period or params.observer.period_s,
                               engine_speed_period_s=args.engine_speed_period,
                               wheel_speed_period_s=args.wheel_speed_period)
-    table = design_table(params, settings)
+    sd = args.engine_inertia_sd
+    if sd is not None and not (math.isfinite(sd) and 0.0 < sd <= 1.0):
+        raise ConfigError(f"--engine-inertia-sd: {sd}: must be a relative standard deviation "
+                          "in (0, 1]")
+    table = design_table(params, settings,
+                         engine_inertia_rel_sd=math.nan if sd is None else sd)
     write_table(table, out)
     s = summary(table)
     if args.json:

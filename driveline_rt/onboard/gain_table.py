@@ -123,6 +123,9 @@ class GainTable:
     # clutch open; NaN in a table without them (the observer then does not learn there)
     engine_inertia_kg_m2: float = math.nan
     engine_loss_nm_s_rad: float = math.nan
+    # how well that inertia is known (relative 1 sigma): calibrate's, when it identified it;
+    # NaN: not known (the observer then assumes the vehicle file's J is a truck's in general)
+    engine_inertia_rel_sd: float = math.nan
 
     @property
     def period_s(self) -> float:
@@ -179,6 +182,7 @@ def table_from_json(d: dict, source: str = "<string>") -> GainTable:
             gears=gears, tuning=d["tuning"], provenance=d["provenance"],
             engine_inertia_kg_m2=float(d.get("engine_inertia_kg_m2", math.nan)),
             engine_loss_nm_s_rad=float(d.get("engine_loss_nm_s_rad", math.nan)),
+            engine_inertia_rel_sd=float(d.get("engine_inertia_rel_sd", math.nan)),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"{source}: malformed gain table: {exc!r}") from exc

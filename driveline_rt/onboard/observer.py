@@ -202,6 +202,11 @@ FREE_R_NM = 15.0
 #: the truth's inertia is the file's (seed 2026's 69) it gives back 7 of the 45 points the
 #: (β, s) filter won there.
 FREE_P_INERTIA = 0.1
+#: A gain table designed from a file whose J ``calibrate`` identified says how well it is known
+#: (``engine_inertia_rel_sd``); the prior is that, but never below this: the fan clutch, a
+#: J identified on another day. With the prior at 0.1 the calibration benchmark's upshift, on a
+#: calibrated file, gave 5.15 % of peak (target 5); at 0, 0.03, 0.05: 4.76, 4.80, 4.89.
+FREE_P_INERTIA_CALIBRATED = 0.02
 #: The scale estimate stays within this.
 SCALE_MAX = 0.05
 
@@ -485,7 +490,10 @@ class HybridObserver:
         self._scale = 0.0
         # the covariance of (β, s, δ) the free-engine runs know, upper triangle by rows:
         # ββ βs βδ ss sδ δδ
-        self._fe_p = [FREE_P_BIAS_NM ** 2, 0.0, 0.0, FREE_P_SCALE ** 2, 0.0, FREE_P_INERTIA ** 2]
+        # a calibrated J is known to its stderr (the table says), an uncalibrated one is not
+        sd = table.engine_inertia_rel_sd
+        sd = max(sd, FREE_P_INERTIA_CALIBRATED) if _isfinite(sd) else FREE_P_INERTIA
+        self._fe_p = [FREE_P_BIAS_NM ** 2, 0.0, 0.0, FREE_P_SCALE ** 2, 0.0, sd ** 2]
         self._fe_dj = 0.0  # δ, the engine inertia's relative error (learned, never applied)
         # the current backlash stay's offset errors, taken in when it ends at a stop: a stay
         # that never ends (the model in backlash mode, the truth in contact on a stop: its

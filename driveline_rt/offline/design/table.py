@@ -10,6 +10,7 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
+import math
 import os
 from pathlib import Path
 
@@ -113,8 +114,10 @@ def initial_variance(p: tm.TwoMassParams, params: VehicleParams) -> np.ndarray:
 
 
 def design_table(params: VehicleParams, settings: DesignSettings | None = None,
-                 created: str | None = None) -> GainTable:
-    """Design contact and backlash gains for every gear of ``params``."""
+                 created: str | None = None,
+                 engine_inertia_rel_sd: float = math.nan) -> GainTable:
+    """Design contact and backlash gains for every gear of ``params``; ``engine_inertia_rel_sd``
+    how well its engine inertia is known (NaN: not known, e.g. not calibrated)."""
     settings = settings or default_settings(params)
     gears = []
     for g in range(1, params.n_gears + 1):
@@ -144,6 +147,7 @@ def design_table(params: VehicleParams, settings: DesignSettings | None = None,
                     "tool": "driveline-rt design"},
         engine_inertia_kg_m2=params.inertias_kg_m2.engine,
         engine_loss_nm_s_rad=params.losses_nm_s_rad.engine,
+        engine_inertia_rel_sd=engine_inertia_rel_sd,
     )
 
 
@@ -179,6 +183,9 @@ def table_to_json(t: GainTable) -> dict:
         "resistance_drag_nm_s2": _r(t.resistance_drag_nm_s2),
         "engine_inertia_kg_m2": _r(t.engine_inertia_kg_m2),
         "engine_loss_nm_s_rad": _r(t.engine_loss_nm_s_rad),
+        # only when known: a table without it is one whose J nobody measured
+        **({"engine_inertia_rel_sd": _r(t.engine_inertia_rel_sd)}
+           if math.isfinite(t.engine_inertia_rel_sd) else {}),
         "tuning": t.tuning,
         "provenance": t.provenance,
         "gears": [
