@@ -724,7 +724,7 @@ def test_a_clutch_gripping_again_is_left_out_of_the_free_engine_offset():
     every = HybridObserver(TABLE)
     _free_engine_run(every, offset_nm=45.0, ticks=30, grip_nm_s=8000.0, grip_after=18,
                      end=False)  # the phase's chunks, not yet judged
-    mean = sum(c[0] for c in every._fe_chunks) / len(every._fe_chunks)
+    mean = sum(c.error_nm for c in every._fe_chunks) / len(every._fe_chunks)
     assert abs(mean - 45.0) > 20.0
 
 

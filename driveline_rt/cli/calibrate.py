@@ -61,10 +61,11 @@ def _do_calibrate(args: argparse.Namespace) -> int:
     gains = args.gains or args.out.with_name(f"gains_{args.out.stem}.json")
     j = res.estimates["engine_inertia_kg_m2"]
     # the learner's prior on J is how well calibrate knows it (observer, FREE_P_INERTIA_*)
-    j_sd = j.stderr / j.value if j.ok else math.nan
+    # (to the digits the design command prints, so that it designs the same table)
+    j_sd = float(f"{j.stderr / j.value:.3g}") if j.ok else math.nan
     design_cmd = (f"driveline-rt design --vehicle {args.out} --out {gains} "
                   f"--engine-speed-period {engine_period:g} --wheel-speed-period {wheel_period:g}"
-                  + (f" --engine-inertia-sd {j_sd:.3g}" if j.ok else ""))
+                  + (f" --engine-inertia-sd {j_sd:g}" if j.ok else ""))
     if args.report:
         from driveline_rt.offline.calibrate.report import write_report
 
@@ -88,7 +89,7 @@ def _do_calibrate(args: argparse.Namespace) -> int:
     cal = load_vehicle(args.out)
     settings = DesignSettings(period_s=cal.observer.period_s, engine_speed_period_s=engine_period,
                               wheel_speed_period_s=wheel_period)
-    write_table(design_table(cal, settings, engine_inertia_rel_sd=float(f"{j_sd:.3g}")), gains)
+    write_table(design_table(cal, settings, engine_inertia_rel_sd=j_sd), gains)
     print(f"gain table written to {gains} (as: {design_cmd})", file=out)
     return 0
 

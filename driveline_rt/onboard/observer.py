@@ -32,6 +32,7 @@ from __future__ import annotations
 import copy
 import math
 from collections import deque
+from typing import NamedTuple
 
 from driveline_rt.onboard.gain_table import GainTable, GearTable, two_mass_frequency_hz
 from driveline_rt.signals import Mode, ObserverInputs, ObserverOutputs
@@ -211,18 +212,24 @@ FREE_P_INERTIA_CALIBRATED = 0.02
 SCALE_MAX = 0.05
 
 
-_Chunk = tuple[float, float, float, float]
+class _Chunk(NamedTuple):
+    """One 50 ms chunk of a free-engine phase, as its means."""
+
+    error_nm: float  # claimed − (J ω̇ + b ω)
+    length_s: float
+    torque_nm: float  # claimed
+    inertia_nm: float  # J ω̇ with the table's J
 
 
 def _longest_agreeing_run(chunks: list[_Chunk]) -> list[_Chunk]:
-    """The longest run of consecutive chunks (error, length, torque, J ω̇) whose errors stay
-    within FREE_AGREE_NM of the run's mean so far; a run a chunk broke loses its last chunk."""
+    """The longest run of consecutive chunks whose errors stay within FREE_AGREE_NM of the
+    run's mean so far; a run a chunk broke loses its last chunk."""
     best: list[_Chunk] = []
     run: list[_Chunk] = []
     for c in (*chunks, None):  # None: the phase's end breaks no run
         if c is not None and run:
-            mean = sum(x[0] * x[1] for x in run) / sum(x[1] for x in run)
-            if -FREE_AGREE_NM < c[0] - mean < FREE_AGREE_NM:
+            mean = sum(x.error_nm * x.length_s for x in run) / sum(x.length_s for x in run)
+            if -FREE_AGREE_NM < c.error_nm - mean < FREE_AGREE_NM:
                 run.append(c)
                 continue
         elif c is not None:
@@ -506,8 +513,7 @@ class HybridObserver:
         self._bias_void = False  # the loop missed ticks in this stay: it teaches nothing
         # the free engine while an AMT synchronises (FREE_*): its inertia (0: not learned),
         # the chunk being summed (engine speed at its start, NaN until one arrives; ∫(u − b ω)
-        # dt; Σu; ticks) and the phase's finished chunks (offset, length s, mean torque,
-        # mean J ω̇)
+        # dt; Σu; ticks) and the phase's finished chunks
         ji, bi = table.engine_inertia_kg_m2, table.engine_loss_nm_s_rad
         self._fe_j = ji if hybrid and _isfinite(ji) and _isfinite(bi) else 0.0
         self._fe_b = bi if self._fe_j else 0.0
@@ -1256,8 +1262,8 @@ class HybridObserver:
             if den > 0.0:
                 error = -self._fe_j * (sm[0] * sm[4] - sm[1] * sm[3]) / den
                 # J ω̇ = (u − b ω) − error, both as the chunk's means
-                self._fe_chunks.append((error, t, self._fe_u / self._fe_n,
-                                        self._fe_int / t - error))
+                self._fe_chunks.append(_Chunk(error, t, self._fe_u / self._fe_n,
+                                              self._fe_int / t - error))
             self._free_engine_restart(we)  # this speed starts the next chunk too
 
     def _free_engine_restart(self, we: float) -> None:
@@ -1275,10 +1281,10 @@ class HybridObserver:
         self._fe_chunks.clear()
         if len(run) < FREE_MIN_CHUNKS:
             return
-        t_run = sum(c[1] for c in run)
-        error = sum(c[0] * c[1] for c in run) / t_run
-        u = sum(c[2] * c[1] for c in run) / t_run
-        a = sum(c[3] * c[1] for c in run) / t_run
+        t_run = sum(c.length_s for c in run)
+        error = sum(c.error_nm * c.length_s for c in run) / t_run
+        u = sum(c.torque_nm * c.length_s for c in run) / t_run
+        a = sum(c.inertia_nm * c.length_s for c in run) / t_run
         pbb, pbs, pbd, pss, psd, pdd = self._fe_p
         ph0 = pbb + u * pbs + a * pbd  # P hᵀ, h = [1, u, J ω̇]
         ph1 = pbs + u * pss + a * psd
