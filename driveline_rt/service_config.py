@@ -59,6 +59,10 @@ class LoopSection(_Strict):
     # (an AMT's ramp-down); unset: yes unless inputs.torque_converter_lockup is required
     # (an automatic's power shift, or a dual-clutch's, hands the torque between clutches)
     claim_through_shift: bool | None = None
+    # a tick whose engine speed misses the model's prediction by more than this (rad/s) and by
+    # 4x the running RMS of the innovations is not published (hybrid only; 0: off;
+    # observer.CONSISTENCY_ENGINE_RAD_S)
+    consistency_engine_rad_s: float = Field(default=0.6, ge=0.0, le=100.0)
 
 
 class J1939NameFields(_Strict):

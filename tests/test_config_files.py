@@ -4,6 +4,7 @@ table, and every committed gain table is what `design` makes of its vehicle file
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -124,4 +125,32 @@ def test_loop_claim_through_shift_must_be_a_boolean(tmp_path):
     path = tmp_path / "service.toml"
     path.write_text(text)
     with pytest.raises(ConfigError, match=r"loop\.claim_through_shift"):
+        load_service_config(path)
+
+
+def _service_copy(tmp_path, replace: tuple[str, str]):
+    text = (CONFIG / "service.toml").read_text()
+    assert replace[0] in text
+    text = text.replace(*replace)
+    for key in ("dbc", "vehicle", "gain_table"):  # the copy names the shipped files
+        text = text.replace(f'{key} = "', f'{key} = "{CONFIG}/', 1)
+    path = tmp_path / "service.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(("value", "bound"), [("0.0", math.inf), ("1.5", 1.5)])
+def test_loop_consistency_bound_reaches_the_hybrid_and_zero_turns_it_off(tmp_path, value, bound):
+    path = _service_copy(tmp_path, ("consistency_engine_rad_s = 0.6",
+                                    f"consistency_engine_rad_s = {value}"))
+    rt = load_runtime(load_service_config(path))
+    assert rt.pipeline("hybrid").observer._cons2 == bound * bound
+    assert rt.pipeline("linear").observer._cons2 == math.inf  # the baseline never checks
+
+
+@pytest.mark.parametrize("value", ["-0.1", "nan", "1e9"])
+def test_loop_consistency_bound_out_of_range_is_a_config_error(tmp_path, value):
+    path = _service_copy(tmp_path, ("consistency_engine_rad_s = 0.6",
+                                    f"consistency_engine_rad_s = {value}"))
+    with pytest.raises(ConfigError, match=r"loop\.consistency_engine_rad_s"):
         load_service_config(path)

@@ -261,8 +261,10 @@ def test_engaged_during_a_shift_runs_the_filter_but_claims_no_torque():
 
 def _shift_ramp_down(claim_through_shift: bool):
     """A driveline coupled in gear 4, then ETC1's 'shift in process' with the clutch still
-    closed (an AMT ramping the engine torque down)."""
-    obs = HybridObserver(TABLE, claim_through_shift=claim_through_shift)
+    closed (an AMT ramping the engine torque down). The engine speed is held while the torque
+    ramps, which no engine does: the consistency check is off so as not to judge that."""
+    obs = HybridObserver(TABLE, claim_through_shift=claim_through_shift,
+                         consistency_engine_rad_s=0.0)
     inp, out = coupled_inputs(4, ww=12.0, torque_nm=800.0), ObserverOutputs()
     for _ in range(TRANSIENT_TICKS + 20):
         obs.step(inp, out)
@@ -934,7 +936,9 @@ def test_after_a_shift_into_a_wide_gap_the_model_that_fits_the_engine_speeds_goe
     better and is kept: 1046 -> 388 N m RMS in the second after it, of an 11.5 kN m peak,
     when this was written. After the later shifts, onto a truth already near its stop, the
     start on the stop fits about as well (243 -> 250, 78 -> 85 N m): never worse by more than
-    1 % of the peak."""
+    1 % of the peak. (The consistency check is off: it hides the worst of those ticks either
+    way, and what is checked here is the start.)"""
+    monkeypatch.setattr(observer_mod, "_CONSISTENCY_K2", math.inf)
     without = _after_engagements("wide_gap_shifts_gear8.toml", monkeypatch, False)
     with_gap = _after_engagements("wide_gap_shifts_gear8.toml", monkeypatch, True)
     assert len(with_gap) == 3
@@ -981,7 +985,9 @@ def test_a_model_early_at_its_stop_goes_back_into_the_wider_gap_the_engine_says(
     the truth got there (2.9 against 6.4 kN m when this was written), and its torque over the
     crossing is the better for it (0.79 against 3.8 kN m RMS over the 0.5 s from the truth's
     leaving, of a 6.8 kN m peak). The gap it learns is not asserted: 0.090 rad against 0.045
-    without the check, the truth's 0.062 (the second firing overshoots; benchmarks/accuracy.md)."""
+    without the check, the truth's 0.062 (the second firing overshoots; benchmarks/accuracy.md).
+    The consistency check is off, as it hides some of the early claims itself."""
+    monkeypatch.setattr(observer_mod, "_CONSISTENCY_K2", math.inf)
     trace, replay = early_contact
     gap = trace.in_backlash.astype(bool)
     leaves = trace.t_s[np.flatnonzero(~gap[:-1] & gap[1:]) + 1]
@@ -1106,3 +1112,65 @@ def test_a_gap_widened_after_a_shift_is_not_what_a_restart_keeps(monkeypatch):
     assert ob._bl > 1.5 * truth  # the model's gap for this drive did widen
     assert ob.backlash_half_rad_est == pytest.approx(ob.learned()["backlash_half_rad_est"])
     assert ob.backlash_half_rad_est < 1.1 * truth
+
+
+def _jolted(obs: HybridObserver, jolt_rad_s: float) -> tuple[ObserverOutputs, list[bool]]:
+    """Steady driving in gear 4, then one engine speed ``jolt_rad_s`` off: that tick's output
+    and the validity of the ten ticks after it."""
+    inp, out = coupled_inputs(4), ObserverOutputs()
+    for _ in range(TRANSIENT_TICKS + 300):
+        obs.step(inp, out)
+    assert out.valid
+    steady = inp.engine_speed_rad_s
+    inp.engine_speed_rad_s = steady + jolt_rad_s
+    obs.step(inp, out)
+    jolt = ObserverOutputs(**{k: getattr(out, k) for k in ("shaft_torque_nm", "valid", "mode")})
+    inp.engine_speed_rad_s = steady
+    after = []
+    for _ in range(10):
+        obs.step(inp, out)
+        after.append(out.valid)
+    return jolt, after
+
+
+def test_a_tick_whose_engine_speed_the_model_cannot_explain_is_not_published():
+    obs = HybridObserver(TABLE, settle_periods=0.0)
+    jolt, after = _jolted(obs, 3.0)
+    assert not jolt.valid and math.isnan(jolt.shaft_torque_nm)
+    assert jolt.mode == Mode.CONTACT  # the filter's mode is still published
+    assert obs.inconsistent >= 1
+    assert after[-1], "valid again once the engine speed fits the model"
+    small, _ = _jolted(HybridObserver(TABLE, settle_periods=0.0), 0.4)
+    assert small.valid  # within the bound: the filter takes it as it takes any measurement
+
+
+@pytest.mark.parametrize("kind", ["linear", "bound 0"])
+def test_the_linear_baseline_and_a_bound_of_zero_publish_every_tick_the_filter_runs(kind):
+    obs = (HybridObserver(TABLE, hybrid=False, settle_periods=0.0) if kind == "linear"
+           else HybridObserver(TABLE, settle_periods=0.0, consistency_engine_rad_s=0.0))
+    jolt, after = _jolted(obs, 3.0)
+    assert jolt.valid and all(after)
+    assert obs.inconsistent == 0
+
+
+def _valid_share_with_engine_noise(sd_rad_s: float) -> float:
+    rng = np.random.default_rng(5)
+    obs = HybridObserver(TABLE, settle_periods=0.0)
+    inp, out = coupled_inputs(4), ObserverOutputs()
+    steady = inp.engine_speed_rad_s
+    valid = []
+    for k in range(TRANSIENT_TICKS + 1500):
+        inp.engine_speed_rad_s = steady + sd_rad_s * rng.standard_normal()
+        obs.step(inp, out)
+        if k >= TRANSIENT_TICKS + 500:  # the running RMS has seen the noise
+            valid.append(out.valid)
+    return float(np.mean(valid))
+
+
+def test_an_engine_speed_with_noise_of_its_own_keeps_its_estimate(monkeypatch):
+    """Noise of 0.5 rad/s (a ringing engine, a coarse sensor) is beyond the 0.6 rad/s bound on
+    a quarter of the ticks; the bound relative to the innovations' own RMS keeps the estimate
+    published, where the absolute bound alone would drop a good share of it."""
+    assert _valid_share_with_engine_noise(0.5) > 0.98
+    monkeypatch.setattr(observer_mod, "_CONSISTENCY_K2", 0.0)
+    assert _valid_share_with_engine_noise(0.5) < 0.9

@@ -73,6 +73,22 @@ RATIO_MAX_GAP_TICKS = 20
 BACKLASH_LEARN_RATE = 0.5
 #: The backlash estimate stays within these multiples of the vehicle file's.
 BACKLASH_BOUNDS = (0.3, 3.0)
+#: A torque is published only where the model explains the engine speed: on a tick whose new
+#: engine speed misses the model's prediction by more than this (rad/s) *and* by more than
+#: ``CONSISTENCY_K`` times the running RMS of the innovations (``CONSISTENCY_TIME_S``) the
+#: output is not valid (counted in ``inconsistent``). Such a tick is the model in the gap
+#: while the truth already pushes, a clunk of the wrong size, the first swing after a shift:
+#: where the largest errors are. The relative bound keeps a truck whose engine speed rings
+#: with its own noise (the recorded truck: 4 Hz at 1-2 rad/s) from losing its estimate:
+#: there it costs 3 % of the valid ticks and moves neither the slope band nor the steady
+#: torque. Seeds 2026, 7, 4242, 31337: p50 / p95 4.07 / 13.04 -> 3.34 / 11.07 % of peak,
+#: coverage p05 0.982 -> 0.960 (0.5 rad/s: 0.952; 0.7: 3.42, 0.964; benchmarks/accuracy.md).
+#: Hybrid only: the linear baseline stays the paper's (with this check its gap errors would
+#: be hidden as well, at 8 % of its coverage).
+CONSISTENCY_ENGINE_RAD_S = 0.6
+CONSISTENCY_K = 4.0
+CONSISTENCY_TIME_S = 2.0
+_CONSISTENCY_K2 = CONSISTENCY_K * CONSISTENCY_K
 #: A backlash stay this long (s) moves the EEC1 torque offset estimate all the way to what it
 #: measured; a shorter one in proportion. With the impact and early-contact checks a stay's
 #: ends are about where the truth's are, so the first stays can teach it (a 12 s case of the
@@ -393,20 +409,21 @@ class HybridObserver:
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
     __slots__ = ("_acc_n", "_acc_w", "_acc_w0", "_acc_window", "_after_decoupled", "_beta",
                  "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file", "_bl_kept",
-                 "_bl_max", "_bl_min", "_bl_run", "_claim_shift", "_contact_run", "_div_count",
-                 "_div_e", "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_early_leave",
-                 "_early_n", "_early_ref", "_early_run", "_early_sgn", "_early_stay", "_early_win",
-                 "_early_x2", "_eps", "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_fe_b",
-                 "_fe_chunk_ticks", "_fe_chunks", "_fe_dj", "_fe_int", "_fe_j", "_fe_n", "_fe_on",
-                 "_fe_p", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears", "_imp_n", "_imp_run",
-                 "_imp_sum", "_init_stay", "_inv_ratio", "_last_torque", "_learn_sign",
-                 "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
-                 "_r2", "_reengaging", "_res_prev", "_roll", "_scale", "_settle", "_slip_a",
-                 "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run",
-                 "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out",
-                 "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled",
-                 "_x1_prev", "backlash_learn_rate", "gear", "hybrid", "mode", "outliers", "resets",
-                 "table", "x")
+                 "_bl_max", "_bl_min", "_bl_run", "_claim_shift", "_cons2", "_cons_a", "_cons_ms",
+                 "_contact_run", "_div_count", "_div_e", "_div_ticks", "_div_w", "_drag",
+                 "_e_delay_ticks", "_early_leave", "_early_n", "_early_ref", "_early_run",
+                 "_early_sgn", "_early_stay", "_early_win", "_early_x2", "_eps", "_eps_a",
+                 "_eps_gear", "_eps_n", "_eps_saved", "_fe_b", "_fe_chunk_ticks", "_fe_chunks",
+                 "_fe_dj", "_fe_int", "_fe_j", "_fe_n", "_fe_on", "_fe_p", "_fe_sums", "_fe_u",
+                 "_fe_v", "_fe_w0", "_gears", "_imp_n", "_imp_run", "_imp_sum", "_init_stay",
+                 "_inv_ratio", "_last_torque", "_learn_sign", "_learn_sum", "_learn_win",
+                 "_leave_sign", "_min_ww", "_n_gears", "_need_init", "_r2", "_reengaging",
+                 "_res_prev", "_roll", "_scale", "_settle", "_slip_a", "_slip_f", "_slip_gear",
+                 "_slope_known", "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du",
+                 "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out", "_twin_ticks", "_u_prev",
+                 "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev",
+                 "backlash_learn_rate", "gear", "hybrid", "inconsistent", "mode", "outliers",
+                 "resets", "table", "x")
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
@@ -417,7 +434,8 @@ class HybridObserver:
                  ratio_time_s: float = RATIO_TIME_S,
                  backlash_learn_rate: float = BACKLASH_LEARN_RATE,
                  backlash_bounds: tuple[float, float] = BACKLASH_BOUNDS,
-                 claim_through_shift: bool = False) -> None:
+                 claim_through_shift: bool = False,
+                 consistency_engine_rad_s: float = CONSISTENCY_ENGINE_RAD_S) -> None:
         self.table = table
         self._claim_shift = claim_through_shift
         self._reengaging = True  # not seen coupled since the last (re-)initialisation
@@ -442,6 +460,11 @@ class HybridObserver:
         self.gear = 0
         self.resets = 0
         self.outliers = 0  # measurements not used: innovation beyond the divergence bound
+        self.inconsistent = 0  # ticks not published: engine speed unexplained (CONSISTENCY_*)
+        bound = consistency_engine_rad_s if hybrid and consistency_engine_rad_s > 0 else math.inf
+        self._cons2 = bound * bound
+        self._cons_a = table.period_s / CONSISTENCY_TIME_S
+        self._cons_ms = 0.0  # running mean square of the consistent engine innovations
         self._need_init = True
         self._slope_known = False
         # the wheel acceleration of the last completed window (SLOPE_START_WINDOW_S)
@@ -850,6 +873,7 @@ class HybridObserver:
         w_gap = self._w_gap + 1
         self._w_gap = (0 if w_new else w_gap if w_gap < RATIO_MAX_GAP_TICKS
                        else RATIO_MAX_GAP_TICKS)
+        inconsistent = False
         if e_new or w_new:
             c = co.C
             d = co.D
@@ -858,6 +882,13 @@ class HybridObserver:
             r0 = (we - (c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + c[4] * x4
                         + c[5] * x5 + d[0] * u0 + d[1] * u1)) if e_new else 0.0
             self._r2 += r0 * r0
+            if e_new:
+                rr = r0 * r0
+                ms = self._cons_ms
+                if rr > self._cons2 and rr > _CONSISTENCY_K2 * ms:
+                    inconsistent = True
+                else:
+                    self._cons_ms = ms + self._cons_a * (rr - ms)
             r1 = (ww - (c[6] * x0 + c[7] * x1 + c[8] * x2 + c[9] * x3 + c[10] * x4
                         + c[11] * x5 + d[2] * u0 + d[3] * u1)) if w_new else 0.0
             outlier = False
@@ -1030,6 +1061,10 @@ class HybridObserver:
             out.valid = False
             if not inp.coupled:
                 mode = _DECOUPLED  # published; ``self.mode`` keeps the filter's own
+        elif inconsistent:
+            out.shaft_torque_nm = math.nan
+            out.valid = False
+            self.inconsistent += 1
         else:
             out.shaft_torque_nm = torque
             out.valid = True
@@ -1344,6 +1379,7 @@ class StaticEstimator:
         self._ratios = tuple(g.two_mass.i_total for g in table.gears)
         self.resets = 0
         self.outliers = 0
+        self.inconsistent = 0
 
     def step(self, inp: ObserverInputs, out: ObserverOutputs) -> None:
         ok = inp.valid and inp.coupled and 1 <= inp.gear <= len(self._ratios)
@@ -1365,11 +1401,14 @@ class StaticEstimator:
 
 
 def make_estimator(kind: str, table: GainTable, *, settle_periods: float = DEFAULT_SETTLE_PERIODS,
-                   claim_through_shift: bool = False) -> HybridObserver | StaticEstimator:
+                   claim_through_shift: bool = False,
+                   consistency_engine_rad_s: float = CONSISTENCY_ENGINE_RAD_S,
+                   ) -> HybridObserver | StaticEstimator:
     """``hybrid`` (the paper), ``linear`` (contact model only) or ``static``."""
     if kind in ("hybrid", "linear"):
         return HybridObserver(table, hybrid=kind == "hybrid", settle_periods=settle_periods,
-                              claim_through_shift=claim_through_shift)
+                              claim_through_shift=claim_through_shift,
+                              consistency_engine_rad_s=consistency_engine_rad_s)
     if kind == "static":
         return StaticEstimator(table)
     raise ValueError(f"unknown observer {kind!r}: expected hybrid, linear or static")

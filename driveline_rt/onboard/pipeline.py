@@ -19,6 +19,7 @@ from driveline_rt.can.mapping import CompiledMapping, compile_mapping
 from driveline_rt.onboard import learned_state
 from driveline_rt.onboard.gain_table import GainTable, check_table, load_table
 from driveline_rt.onboard.observer import (
+    CONSISTENCY_ENGINE_RAD_S,
     DEFAULT_SETTLE_PERIODS,
     HybridObserver,
     StaticEstimator,
@@ -40,7 +41,8 @@ class EstimationPipeline:
     def __init__(self, db: Database, compiled: CompiledMapping, table: GainTable,
                  observer: str = "hybrid", *,
                  settle_periods: float = DEFAULT_SETTLE_PERIODS,
-                 claim_through_shift: bool | None = None) -> None:
+                 claim_through_shift: bool | None = None,
+                 consistency_engine_rad_s: float = CONSISTENCY_ENGINE_RAD_S) -> None:
         self.table = table
         self.sampler = Sampler.from_mapping(compiled)
         self.decoder = InputDecoder(db, compiled, wheel_radius_m=table.wheel_radius_m,
@@ -48,7 +50,8 @@ class EstimationPipeline:
         self.observer: HybridObserver | StaticEstimator = make_estimator(
             observer, table, settle_periods=settle_periods,
             claim_through_shift=(not self.sampler.has_converter if claim_through_shift is None
-                                 else claim_through_shift))
+                                 else claim_through_shift),
+            consistency_engine_rad_s=consistency_engine_rad_s)
         self.inputs = ObserverInputs()
         self.outputs = ObserverOutputs()
         self.feed = self.decoder.feed  # bound once: the per-frame call is the hottest path
@@ -121,7 +124,8 @@ class LoadedRuntime:
         loop = self.config.config.loop
         return EstimationPipeline(self.db, self.mapping, self.table, observer or loop.observer,
                                   settle_periods=loop.settle_periods,
-                                  claim_through_shift=loop.claim_through_shift)
+                                  claim_through_shift=loop.claim_through_shift,
+                                  consistency_engine_rad_s=loop.consistency_engine_rad_s)
 
 
 def load_runtime(cfg: LoadedServiceConfig, *, gain_table: Path | None = None,

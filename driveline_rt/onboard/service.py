@@ -536,8 +536,8 @@ class Service:
         log.info(
             "counters: ticks=%d frames_in=%d rejected=%d (bad_dlc=%d not_available=%d "
             "out_of_range=%d wrong_source=%d error_frames=%d) frames_out=%d dropped=%d "
-            "overruns=%d skipped=%d resets=%d outliers=%d stale=0x%02X bus_errors=%d "
-            "recv_errors=%d kernel_dropped=%d watchdog_pings=%d bam_completed=%d "
+            "overruns=%d skipped=%d resets=%d outliers=%d inconsistent=%d stale=0x%02X "
+            "bus_errors=%d recv_errors=%d kernel_dropped=%d watchdog_pings=%d bam_completed=%d "
             "bam_aborted=%d bam_timeouts=%d "
             "bam_out_of_order=%d name_conflicts=%d rate_conflicts=%d contested=0x%02X "
             "claim_state=%d our_address=0x%02X claims_lost=%d claims_defended=%d held=%d",
@@ -545,6 +545,7 @@ class Service:
             c.out_of_range, c.wrong_source, c.error_frames, self.counters.frames_out,
             self.counters.frames_out_dropped, k.overruns if k else 0,
             k.skipped_ticks if k else 0, p.observer.resets, p.observer.outliers,
+            p.observer.inconsistent,
             p.sampler.stale_inputs,
             self.counters.bus_errors, self.counters.receive_errors,
             self.counters.kernel_dropped, self.counters.watchdog_pings,
