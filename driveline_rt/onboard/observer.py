@@ -81,10 +81,10 @@ BACKLASH_BOUNDS = (0.3, 3.0)
 #: where the largest errors are. The relative bound keeps a truck whose engine speed rings
 #: with its own noise (the recorded truck: 4 Hz at 1-2 rad/s) from losing its estimate:
 #: there it costs 3 % of the valid ticks and moves neither the slope band nor the steady
-#: torque. Seeds 2026, 7, 4242, 31337: p50 / p95 4.07 / 13.04 -> 3.34 / 11.07 % of peak,
+#: torque. 391 cases of seeds 2026, 7, 4242, 31337: p50 / p95 4.07 / 13.04 -> 3.34 / 11.07,
 #: coverage p05 0.982 -> 0.960 (0.5 rad/s: 0.952; 0.7: 3.42, 0.964; benchmarks/accuracy.md).
 #: Hybrid only: the linear baseline stays the paper's (with this check its gap errors would
-#: be hidden as well, at 8 % of its coverage).
+#: be hidden as well: its coverage p05 0.982 -> 0.919).
 CONSISTENCY_ENGINE_RAD_S = 0.6
 CONSISTENCY_K = 4.0
 CONSISTENCY_TIME_S = 2.0
@@ -404,6 +404,10 @@ class HybridObserver:
         cases: claiming it made 10 and 7 cases worse by more than half a point, benchmarks/
         accuracy.md). Not for a driveline with a torque converter, whose power shifts hand
         the torque from clutch to clutch while ETC1 still reports the old gear engaged.
+    consistency_engine_rad_s:
+        A tick whose new engine speed misses the model's prediction by more than this and by
+        more than ``CONSISTENCY_K`` times the running RMS of the innovations publishes no
+        torque (``inconsistent`` counts them). Hybrid only; 0 turns it off.
     """
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
