@@ -22,6 +22,7 @@ from pydantic import (
 from driveline_rt.can.address_claim import J1939Name
 from driveline_rt.can.mapping import SignalMapping
 from driveline_rt.errors import ConfigError
+from driveline_rt.onboard.observer import CONSISTENCY_ENGINE_RAD_S, DEFAULT_SETTLE_PERIODS
 from driveline_rt.params import default_config_dir, format_validation_error, load_toml
 
 
@@ -54,15 +55,14 @@ class LoopSection(_Strict):
     # after a gear engages the observer runs its transient gains (0.2 s, from the gain table)
     # and at least this many periods of the first driveline mode before it claims a torque
     # (observer.HybridObserver)
-    settle_periods: float = Field(default=0.0, ge=0.0, le=20.0)
+    settle_periods: float = Field(default=DEFAULT_SETTLE_PERIODS, ge=0.0, le=20.0)
     # keep the torque claimed while ETC1 says "shift in process" until the driveline opens
     # (an AMT's ramp-down); unset: yes unless inputs.torque_converter_lockup is required
     # (an automatic's power shift, or a dual-clutch's, hands the torque between clutches)
     claim_through_shift: bool | None = None
     # a tick whose engine speed misses the model's prediction by more than this (rad/s) and by
-    # 4x the running RMS of the innovations is not published (hybrid only; 0: off;
-    # observer.CONSISTENCY_ENGINE_RAD_S)
-    consistency_engine_rad_s: float = Field(default=0.6, ge=0.0, le=100.0)
+    # 4x the running RMS of the innovations is not published (hybrid only; 0: off)
+    consistency_engine_rad_s: float = Field(default=CONSISTENCY_ENGINE_RAD_S, ge=0.0, le=100.0)
 
 
 class J1939NameFields(_Strict):

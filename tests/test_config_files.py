@@ -103,40 +103,35 @@ def test_only_a_driveline_without_a_converter_claims_through_a_shift(path):
         assert rt.pipeline(kind).observer._claim_shift is not automatic
 
 
+def _service_copy(tmp_path, replace: tuple[str, str], name: str = "service.toml"):
+    """A copy of a shipped service config with one text replaced, naming the shipped files."""
+    text = (CONFIG / name).read_text()
+    assert replace[0] in text
+    text = text.replace(*replace)
+    for key in ("dbc", "vehicle", "gain_table"):  # the copy names the shipped files
+        text = text.replace(f'{key} = "', f'{key} = "{CONFIG}/', 1)
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
 @pytest.mark.parametrize(("name", "setting"), [("service.toml", False),
                                                ("service_real_truck.toml", True)])
 def test_loop_claim_through_shift_overrides_what_the_converter_says(tmp_path, name, setting):
     """A dual-clutch AMT hands the torque between clutches like an automatic: the user can
     say so (and the other way round)."""
-    text = (CONFIG / name).read_text().replace(
-        "# claim_through_shift = true", f"claim_through_shift = {str(setting).lower()}")
-    for key in ("dbc", "vehicle", "gain_table"):  # the copy names the shipped files
-        text = text.replace(f'{key} = "', f'{key} = "{CONFIG}/', 1)
-    path = tmp_path / name
-    path.write_text(text)
+    path = _service_copy(tmp_path, ("# claim_through_shift = true",
+                                    f"claim_through_shift = {str(setting).lower()}"), name)
     rt = load_runtime(load_service_config(path))
     assert rt.config.config.loop.claim_through_shift is setting
     assert rt.pipeline().observer._claim_shift is setting
 
 
 def test_loop_claim_through_shift_must_be_a_boolean(tmp_path):
-    text = (CONFIG / "service.toml").read_text().replace(
-        "# claim_through_shift = true", 'claim_through_shift = "sometimes"')
-    path = tmp_path / "service.toml"
-    path.write_text(text)
+    path = _service_copy(tmp_path, ("# claim_through_shift = true",
+                                    'claim_through_shift = "sometimes"'))
     with pytest.raises(ConfigError, match=r"loop\.claim_through_shift"):
         load_service_config(path)
-
-
-def _service_copy(tmp_path, replace: tuple[str, str]):
-    text = (CONFIG / "service.toml").read_text()
-    assert replace[0] in text
-    text = text.replace(*replace)
-    for key in ("dbc", "vehicle", "gain_table"):  # the copy names the shipped files
-        text = text.replace(f'{key} = "', f'{key} = "{CONFIG}/', 1)
-    path = tmp_path / "service.toml"
-    path.write_text(text)
-    return path
 
 
 @pytest.mark.parametrize(("value", "bound"), [("0.0", math.inf), ("1.5", 1.5)])

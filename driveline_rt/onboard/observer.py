@@ -883,11 +883,12 @@ class HybridObserver:
             d = co.D
             u0 = self._u_prev
             u1 = self._res_prev
-            r0 = (we - (c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + c[4] * x4
-                        + c[5] * x5 + d[0] * u0 + d[1] * u1)) if e_new else 0.0
-            self._r2 += r0 * r0
+            r0 = 0.0
             if e_new:
+                r0 = (we - (c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + c[4] * x4
+                            + c[5] * x5 + d[0] * u0 + d[1] * u1))
                 rr = r0 * r0
+                self._r2 += rr
                 ms = self._cons_ms
                 if rr > self._cons2 and rr > _CONSISTENCY_K2 * ms:
                     inconsistent = True
