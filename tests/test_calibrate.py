@@ -194,6 +194,17 @@ def test_engine_inertia_of_a_simulated_truck_comes_through_the_can_log_of_its_up
     assert est.segments >= 3 and est.stderr < 0.01 * est.value
 
 
+def test_the_printed_design_command_carries_an_inertia_sd_design_accepts():
+    """``design --engine-inertia-sd`` takes (0, 1]; a J fitted exactly (stderr 0) gets the
+    observer's floor of the prior, not a 0 that design would refuse."""
+    from driveline_rt.cli.calibrate import design_inertia_sd
+    from driveline_rt.onboard.observer import FREE_P_INERTIA_CALIBRATED
+
+    assert design_inertia_sd(0.0, 2.5) == FREE_P_INERTIA_CALIBRATED
+    assert design_inertia_sd(0.0123456, 1.0) == 0.0123  # the digits the command prints
+    assert design_inertia_sd(4.0, 2.0) == 1.0
+
+
 # --- bad logs ----------------------------------------------------------------------------------
 def _write(path: Path, lines: list[str]) -> Path:
     path.write_text("".join(f"{x}\n" for x in lines), encoding="ascii")

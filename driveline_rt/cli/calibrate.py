@@ -11,6 +11,7 @@ from pathlib import Path
 from driveline_rt.offline.calibrate import KEYS, CalibrationError, calibrate, message_periods
 from driveline_rt.offline.calibrate.signals import decode_log
 from driveline_rt.offline.calibrate.vehicle_file import write_calibrated_vehicle
+from driveline_rt.onboard.observer import FREE_P_INERTIA_CALIBRATED
 from driveline_rt.params import load_vehicle
 from driveline_rt.service_config import load_service_config
 
@@ -38,6 +39,18 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_do_calibrate)
 
 
+def design_inertia_sd(stderr: float, value: float) -> float:
+    """J's relative standard error as ``design --engine-inertia-sd`` takes it, in (0, 1]: the
+    learner's prior on J is how well calibrate knows it (observer, ``FREE_P_INERTIA_*``), to
+    the digits the printed design command carries, so that the command designs the same table.
+    A standard error of 0 (a J fitted exactly) is no certainty: the observer never takes a
+    prior below ``FREE_P_INERTIA_CALIBRATED``, so that is what the table gets."""
+    rel = float(f"{stderr / value:.3g}")
+    if not rel > 0.0:
+        return FREE_P_INERTIA_CALIBRATED
+    return min(rel, 1.0)
+
+
 def _do_calibrate(args: argparse.Namespace) -> int:
     if args.report:
         try:
@@ -60,9 +73,7 @@ def _do_calibrate(args: argparse.Namespace) -> int:
     engine_period, wheel_period = message_periods(signals)
     gains = args.gains or args.out.with_name(f"gains_{args.out.stem}.json")
     j = res.estimates["engine_inertia_kg_m2"]
-    # the learner's prior on J is how well calibrate knows it (observer, FREE_P_INERTIA_*)
-    # (to the digits the design command prints, so that it designs the same table)
-    j_sd = float(f"{j.stderr / j.value:.3g}") if j.ok else math.nan
+    j_sd = design_inertia_sd(j.stderr, j.value) if j.ok else math.nan
     design_cmd = (f"driveline-rt design --vehicle {args.out} --out {gains} "
                   f"--engine-speed-period {engine_period:g} --wheel-speed-period {wheel_period:g}"
                   + (f" --engine-inertia-sd {j_sd:g}" if j.ok else ""))
