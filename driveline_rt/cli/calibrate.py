@@ -11,6 +11,7 @@ from pathlib import Path
 from driveline_rt.offline.calibrate import KEYS, CalibrationError, calibrate, message_periods
 from driveline_rt.offline.calibrate.signals import decode_log
 from driveline_rt.offline.calibrate.vehicle_file import write_calibrated_vehicle
+from driveline_rt.onboard.gain_table import ENGINE_INERTIA_REL_SD_MAX
 from driveline_rt.onboard.observer import FREE_P_INERTIA_CALIBRATED
 from driveline_rt.params import load_vehicle
 from driveline_rt.service_config import load_service_config
@@ -40,15 +41,16 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def design_inertia_sd(stderr: float, value: float) -> float:
-    """J's relative standard error as ``design --engine-inertia-sd`` takes it, in (0, 1]: the
-    learner's prior on J is how well calibrate knows it (observer, ``FREE_P_INERTIA_*``), to
-    the digits the printed design command carries, so that the command designs the same table.
+    """J's relative standard error as ``design --engine-inertia-sd`` takes it, in (0,
+    ``ENGINE_INERTIA_REL_SD_MAX``]: the learner's prior on J is how well calibrate knows it
+    (observer, ``FREE_P_INERTIA_*``), to the digits the printed design command carries, so
+    that the command designs the same table.
     A standard error of 0 (a J fitted exactly) is no certainty: the observer never takes a
     prior below ``FREE_P_INERTIA_CALIBRATED``, so that is what the table gets."""
     rel = float(f"{stderr / value:.3g}")
     if not rel > 0.0:
         return FREE_P_INERTIA_CALIBRATED
-    return min(rel, 1.0)
+    return min(rel, ENGINE_INERTIA_REL_SD_MAX)
 
 
 def _do_calibrate(args: argparse.Namespace) -> int:

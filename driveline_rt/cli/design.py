@@ -10,7 +10,7 @@ from pathlib import Path
 from driveline_rt.cli import paths
 from driveline_rt.errors import ConfigError
 from driveline_rt.offline.design.table import design_table, write_table
-from driveline_rt.onboard.gain_table import DesignSettings
+from driveline_rt.onboard.gain_table import ENGINE_INERTIA_REL_SD_MAX, DesignSettings
 from driveline_rt.params import default_config_dir, default_vehicle_path, load_vehicle
 
 
@@ -70,9 +70,9 @@ def _do_design(args: argparse.Namespace) -> int:
                               engine_speed_period_s=args.engine_speed_period,
                               wheel_speed_period_s=args.wheel_speed_period)
     sd = args.engine_inertia_sd
-    if sd is not None and not (math.isfinite(sd) and 0.0 < sd <= 1.0):
+    if sd is not None and not (math.isfinite(sd) and 0.0 < sd <= ENGINE_INERTIA_REL_SD_MAX):
         raise ConfigError(f"--engine-inertia-sd: {sd}: must be a relative standard deviation "
-                          "in (0, 1]")
+                          f"in (0, {ENGINE_INERTIA_REL_SD_MAX:g}]")
     table = design_table(params, settings,
                          engine_inertia_rel_sd=math.nan if sd is None else sd)
     write_table(table, out)

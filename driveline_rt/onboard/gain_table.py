@@ -22,6 +22,8 @@ from driveline_rt.params import VehicleParams
 
 FORMAT = "driveline-rt-gain-table/3"
 MODES = ("contact", "backlash")
+#: ``engine_inertia_rel_sd``, when known, is a relative standard deviation in (0, this]
+ENGINE_INERTIA_REL_SD_MAX = 1.0
 
 
 @dataclass(frozen=True)
