@@ -587,10 +587,12 @@ def test_hybrid_tracks_its_own_model_through_the_backlash_better_than_linear():
     _, est_lin, _ = _two_mass_truth_run("linear")
     m = slice(200, None)
     peak = np.max(np.abs(truth[m]))
-    rms = np.sqrt(np.mean((est[m] - truth[m]) ** 2))
+    published = np.isfinite(est[m])  # not the last ticks before a stop (APPROACH_TICKS)
+    assert published.mean() > 0.95
+    rms = np.sqrt(np.mean((est[m] - truth[m])[published] ** 2))
     assert in_bl[m].any() and peak > 10000
     assert rms < 0.02 * peak
-    window = np.convolve(in_bl, np.ones(21), mode="same") > 0
+    window = (np.convolve(in_bl, np.ones(21), mode="same") > 0) & np.isfinite(est)
     window[:200] = False
     err_h = np.max(np.abs(est[window] - truth[window]))
     err_l = np.max(np.abs(est_lin[window] - truth[window]))
@@ -608,8 +610,12 @@ def test_an_engine_torque_offset_is_learned_in_the_backlash_and_taken_out(monkey
     # most of it within 10 s of a driveline that rattles through its backlash
     assert 30.0 < obs.torque_offset_nm_est < 72.0
 
-    def rms(e):  # from 3 s on: after a few crossings of the backlash
-        return float(np.sqrt(np.mean((e[300:] - truth[300:]) ** 2)))
+    # from 3 s on (after a few crossings of the backlash), on the ticks all three published
+    shown = np.isfinite(est) & np.isfinite(est_clean) & np.isfinite(est_unlearned)
+    shown[:300] = False
+
+    def rms(e):
+        return float(np.sqrt(np.mean((e[shown] - truth[shown]) ** 2)))
 
     # unlearned, the 60 N m are 60 i at the wheels in contact
     assert rms(est_unlearned) > 1.5 * rms(est_clean)
@@ -860,6 +866,9 @@ def test_a_model_late_to_the_stop_of_a_smaller_gap_is_put_on_it_by_the_impact(mo
     torque in the 0.2 s after the contact is the better for it (1.0 against 3.0 kN m RMS when
     this was written, of a 6.1 kN m peak)."""
     trace, period, replay = late_contact
+    # the estimate itself is judged, also on the ticks before the model's contact, which
+    # the approach check would otherwise hide in both runs
+    monkeypatch.setattr(observer_mod, "APPROACH_TICKS", 0.0)
     gap = trace.in_backlash.astype(bool)
     entries = trace.t_s[np.flatnonzero(gap[:-1] & ~gap[1:]) + 1]
     t_contact = float(entries[entries > 5.0][0])  # the tip-in's, after a stay of a second
@@ -1142,6 +1151,37 @@ def test_a_tick_whose_engine_speed_the_model_cannot_explain_is_not_published():
     assert after[-1], "valid again once the engine speed fits the model"
     small, _ = _jolted(HybridObserver(TABLE, settle_periods=0.0), 0.4)
     assert small.valid  # within the bound: the filter takes it as it takes any measurement
+
+
+def _in_gap_ticks_from_stop(ticks: float) -> ObserverOutputs:
+    """One tick in backlash mode, ``ticks`` ticks of its relative speed short of the stop it
+    travels to (no new measurement: the prior is judged)."""
+    obs, inp, out = started()
+    p = TABLE.gear(4).two_mass
+    rel = 0.2  # rad/s of θ̇_b towards +α (10 ticks: half the gap of gear 4)
+    pos = p.alpha - ticks * rel * TABLE.period_s
+    ww = 10.0
+    obs.x[:] = [(ww + rel) * p.i_total, ww, pos, pos, 0.0, 0.0]
+    inp.engine_speed_new = inp.wheel_speed_new = False
+    assert -p.alpha < pos < p.alpha
+    obs.step(inp, out)
+    assert out.mode == Mode.BACKLASH
+    return out
+
+
+def test_the_last_ticks_before_the_models_stop_publish_no_torque():
+    """The truth's gap may be smaller than the model's: on the ticks before the model's own
+    contact the truth may already push, and a published zero would be off by the clunk."""
+    near = _in_gap_ticks_from_stop(0.5)
+    assert not near.valid and math.isnan(near.shaft_torque_nm)
+    mid = _in_gap_ticks_from_stop(10.0)
+    assert mid.valid and mid.shaft_torque_nm == 0.0
+
+
+def test_with_approach_ticks_zero_the_gap_is_published_up_to_the_stop(monkeypatch):
+    monkeypatch.setattr(observer_mod, "APPROACH_TICKS", 0.0)
+    near = _in_gap_ticks_from_stop(0.5)
+    assert near.valid and near.shaft_torque_nm == 0.0
 
 
 @pytest.mark.parametrize("kind", ["linear", "bound 0"])

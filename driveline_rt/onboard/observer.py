@@ -89,6 +89,17 @@ CONSISTENCY_ENGINE_RAD_S = 0.6
 CONSISTENCY_K = 4.0
 CONSISTENCY_TIME_S = 2.0
 _CONSISTENCY_K2 = CONSISTENCY_K * CONSISTENCY_K
+#: Nor is a torque published on a tick in backlash mode whose model would reach its stop
+#: within this many ticks at the relative speed of Eq. (7): there a truck whose gap is
+#: smaller than the model's (a model late to its stop) already pushes, and a zero published
+#: then is off by the whole first rise of the clunk (seed 2026 case_0186, EBC2: 2.4 and
+#: 4.6 kN m on the two ticks before the model's contact). Where the model is on time that
+#: tick is in the truth's gap too and costs no coverage; where it is late it costs what it
+#: hides. Seeds 2026 / 555, p50, backlash_ratio_p90, coverage p05: 3.19 / 3.17, 0.71 / 0.73,
+#: 0.964 / 0.962 with none; 3.10 / 3.14, 0.69 / 0.68, 0.959 / 0.957 with 1 tick; 3.06 /
+#: 3.12, 0.64 / 0.66, 0.955 / 0.951 with 2, too near the coverage target of 0.95
+#: (benchmarks/accuracy.md). 0 turns it off.
+APPROACH_TICKS = 1.0
 #: A backlash stay this long (s) moves the EEC1 torque offset estimate all the way to what it
 #: measured; a shorter one in proportion. With the impact and early-contact checks a stay's
 #: ends are about where the truth's are, so the first stays can teach it (a 12 s case of the
@@ -411,11 +422,11 @@ class HybridObserver:
     """
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
-    __slots__ = ("_acc_n", "_acc_w", "_acc_w0", "_acc_window", "_after_decoupled", "_beta",
-                 "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file", "_bl_kept",
-                 "_bl_max", "_bl_min", "_bl_run", "_claim_shift", "_cons2", "_cons_a", "_cons_ms",
-                 "_contact_run", "_div_count", "_div_e", "_div_ticks", "_div_w", "_drag",
-                 "_e_delay_ticks", "_early_leave", "_early_n", "_early_ref", "_early_run",
+    __slots__ = ("_acc_n", "_acc_w", "_acc_w0", "_acc_window", "_after_decoupled", "_approach_s",
+                 "_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file",
+                 "_bl_kept", "_bl_max", "_bl_min", "_bl_run", "_claim_shift", "_cons2", "_cons_a",
+                 "_cons_ms", "_contact_run", "_div_count", "_div_e", "_div_ticks", "_div_w",
+                 "_drag", "_e_delay_ticks", "_early_leave", "_early_n", "_early_ref", "_early_run",
                  "_early_sgn", "_early_stay", "_early_win", "_early_x2", "_eps", "_eps_a",
                  "_eps_gear", "_eps_n", "_eps_saved", "_fe_b", "_fe_chunk_ticks", "_fe_chunks",
                  "_fe_dj", "_fe_int", "_fe_j", "_fe_n", "_fe_on", "_fe_p", "_fe_sums", "_fe_u",
@@ -469,6 +480,7 @@ class HybridObserver:
         self._cons2 = bound * bound
         self._cons_a = table.period_s / CONSISTENCY_TIME_S
         self._cons_ms = 0.0  # running mean square of the consistent engine innovations
+        self._approach_s = APPROACH_TICKS * table.period_s
         self._need_init = True
         self._slope_known = False
         # the wheel acceleration of the last completed window (SLOPE_START_WINDOW_S)
@@ -1070,6 +1082,10 @@ class HybridObserver:
             out.shaft_torque_nm = math.nan
             out.valid = False
             self.inconsistent += 1
+        elif (not contact and h != 0.0  # h: Eq. (7)'s θ̇_b, computed whenever not contact
+              and 0.0 <= ((alpha if h > 0.0 else -alpha) - x3) / h < self._approach_s):
+            out.shaft_torque_nm = math.nan  # the truth may be on the stop already
+            out.valid = False
         else:
             out.shaft_torque_nm = torque
             out.valid = True
