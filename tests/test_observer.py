@@ -3,6 +3,7 @@ its own model."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from pathlib import Path
@@ -532,11 +533,13 @@ def test_make_estimator_names():
 # -- accuracy on the observer's own (two-mass, backlash) model ---------------------------------
 
 def _two_mass_truth_run(kind: str, gear: int = 4, seed: int = 1, offset_nm: float = 0.0,
-                        obs=None):
+                        obs=None, stiffness_scale: float = 1.0):
     """Integrate the continuous two-mass backlash model finely and observe it at 10 ms (with
     ``obs``, else a new estimator of ``kind``); the engine torque signal claims ``offset_nm``
-    more than the engine gives."""
+    more than the engine gives; the truth's shaft is ``stiffness_scale`` times as stiff as
+    the model's."""
     p = tm.derive_two_mass(V, gear)
+    p = dataclasses.replace(p, k_drivel=p.k_drivel * stiffness_scale)
     kc = p.k_drivel / p.c_drivel
     dt, T, sub = 1e-4, 10.0, 100
     pts = [(0, 300), (3, 300), (3.3, 1800), (6, 1800), (6.2, -150), (8, -150), (8.3, 1000)]
@@ -597,6 +600,30 @@ def test_hybrid_tracks_its_own_model_through_the_backlash_better_than_linear():
     err_h = np.max(np.abs(est[window] - truth[window]))
     err_l = np.max(np.abs(est_lin[window] - truth[window]))
     assert err_h < 0.5 * err_l
+
+
+def _published_rms(truth: np.ndarray, *ests: np.ndarray) -> list[float]:
+    """Each estimate's RMS error from 2 s on, over the ticks all of them published."""
+    shown = np.logical_and.reduce([np.isfinite(e) for e in ests])
+    shown[:200] = False
+    return [float(np.sqrt(np.mean((e[shown] - truth[shown]) ** 2))) for e in ests]
+
+
+def test_on_a_softer_shaft_than_the_files_the_engine_sides_share_brings_the_torque_closer(
+        monkeypatch):
+    """The model's twist lags a shaft 0.8x as stiff; the engine speed says so first."""
+    truth, est, _ = _two_mass_truth_run("hybrid", stiffness_scale=0.8)
+    monkeypatch.setattr(observer_mod, "ENGINE_SIDE_SHARE", 0.0)
+    _, est_model_only, _ = _two_mass_truth_run("hybrid", stiffness_scale=0.8)
+    with_share, model_only = _published_rms(truth, est, est_model_only)
+    assert with_share < 0.9 * model_only
+
+
+def test_the_engine_sides_share_is_the_hybrids_alone(monkeypatch):
+    _, est, _ = _two_mass_truth_run("linear", stiffness_scale=0.8)
+    monkeypatch.setattr(observer_mod, "ENGINE_SIDE_SHARE", 0.0)
+    _, est_off, _ = _two_mass_truth_run("linear", stiffness_scale=0.8)
+    assert np.array_equal(est, est_off, equal_nan=True)
 
 
 def test_an_engine_torque_offset_is_learned_in_the_backlash_and_taken_out(monkeypatch):
@@ -995,8 +1022,10 @@ def test_a_model_early_at_its_stop_goes_back_into_the_wider_gap_the_engine_says(
     crossing is the better for it (0.79 against 3.8 kN m RMS over the 0.5 s from the truth's
     leaving, of a 6.8 kN m peak). The gap it learns is not asserted: 0.090 rad against 0.045
     without the check, the truth's 0.062 (the second firing overshoots; benchmarks/accuracy.md).
-    The consistency check is off, as it hides some of the early claims itself."""
+    The consistency check and the engine side's share are off: each takes some of the early
+    claims itself (with the share: 2.1 against 3.1 kN m claimed)."""
     monkeypatch.setattr(observer_mod, "_CONSISTENCY_K2", math.inf)
+    monkeypatch.setattr(observer_mod, "ENGINE_SIDE_SHARE", 0.0)
     trace, replay = early_contact
     gap = trace.in_backlash.astype(bool)
     leaves = trace.t_s[np.flatnonzero(~gap[:-1] & gap[1:]) + 1]

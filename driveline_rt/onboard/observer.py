@@ -100,6 +100,29 @@ _CONSISTENCY_K2 = CONSISTENCY_K * CONSISTENCY_K
 #: 3.12, 0.64 / 0.66, 0.955 / 0.951 with 2, too near the coverage target of 0.95
 #: (benchmarks/accuracy.md). 0 turns it off.
 APPROACH_TICKS = 1.0
+#: In contact the published torque is the model's plus this share of what the engine side's
+#: balance says the model misses. A lasting engine-speed innovation r means the model's shaft
+#: torque disagrees with i (u - b w_e - J dw_e/dt): the filter's steady correction K r
+#: balances a drift B du, so du = K r / B (contact mode's gains, ``contact_bias_gain``) is
+#: that disagreement as an engine torque. The designed gains correct the twist from it only
+#: slowly (its process noise is small: a stiff shaft), so on a truck whose stiffness, mass
+#: or gap is not the file's the twist lags the engine (seed 2026: the tick's torque error
+#: correlates -0.51 with i du, low-passed). Output only: the filter, its learners and checks
+#: run on the model's torque. Hybrid only: the linear baseline stays the paper's filter. Seed
+#: 2026's 200 cases (chosen there: shares 0.5-1.8, 10-100 ms): p50 / p90 / p95 3.10 / 8.20 /
+#: 10.51 -> 2.84 / 6.47 / 9.52, backlash_ratio_p90 0.69 -> 0.59; seeds 7 and 555 likewise
+#: (benchmarks/accuracy.md, "Session 18"); of 600 cases 73 better by more than a point, none
+#: worse. 0 turns it off.
+ENGINE_SIDE_SHARE = 0.75
+#: ... the innovation low-passed over this time first (engine speeds at 10 ms are noisy) ...
+ENGINE_SIDE_TIME_S = 0.028
+#: ... and the share scaled down by (this x the design's engine-speed noise)^2 / the running
+#: mean square of the innovations (CONSISTENCY_TIME_S) where that is larger. The evidence is
+#: the model's small misses; a truck whose engine speed the model does not explain at all is
+#: no such evidence. The recorded truck's innovations are 0.85 rad/s RMS (its 4 Hz ringing),
+#: the simulated truck's 0.03-0.14: unscaled, the share turned its steady gear-4 push from
+#: 0.61 to 0.37 x u i and its first estimates after a shift into pulls of -0.9 u i.
+ENGINE_SIDE_NOISE_FACTOR = 1.5
 #: A backlash stay this long (s) moves the EEC1 torque offset estimate all the way to what it
 #: measured; a shorter one in proportion. With the impact and early-contact checks a stay's
 #: ends are about where the truth's are, so the first stays can teach it (a 12 s case of the
@@ -304,6 +327,7 @@ class _GearCoeffs:
         "bias_wait",
         "c",
         "contact",
+        "contact_bias_gain",
         "gear",
         "i_total",
         "k",
@@ -341,6 +365,9 @@ class _GearCoeffs:
         b_u = self.backlash.Bd[0]
         k_e = self.backlash.gains[1][0]
         self.bias_gain = k_e / b_u if b_u > 0.0 else 0.0
+        # the same balance in contact mode (ENGINE_SIDE_SHARE)
+        b_c = self.contact.Bd[0]
+        self.contact_bias_gain = self.contact.gains[1][0] / b_c if b_c > 0.0 else 0.0
         self.transient = tuple(
             tuple(tuple(float(v) for row in step[s] for v in row) for s in _SUBSETS)
             for step in g.contact.transient)
@@ -428,17 +455,17 @@ class HybridObserver:
                  "_cons_ms", "_contact_run", "_div_count", "_div_e", "_div_ticks", "_div_w",
                  "_drag", "_e_delay_ticks", "_early_leave", "_early_n", "_early_ref", "_early_run",
                  "_early_sgn", "_early_stay", "_early_win", "_early_x2", "_eps", "_eps_a",
-                 "_eps_gear", "_eps_n", "_eps_saved", "_fe_b", "_fe_chunk_ticks", "_fe_chunks",
-                 "_fe_dj", "_fe_int", "_fe_j", "_fe_n", "_fe_on", "_fe_p", "_fe_sums", "_fe_u",
-                 "_fe_v", "_fe_w0", "_gears", "_imp_n", "_imp_run", "_imp_sum", "_init_stay",
-                 "_inv_ratio", "_last_torque", "_learn_sign", "_learn_sum", "_learn_win",
-                 "_leave_sign", "_min_ww", "_n_gears", "_need_init", "_r2", "_reengaging",
-                 "_res_prev", "_roll", "_scale", "_settle", "_slip_a", "_slip_f", "_slip_gear",
-                 "_slope_known", "_speed_ratio_tol", "_steady_run", "_stuck_a", "_stuck_du",
-                 "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out", "_twin_ticks", "_u_prev",
-                 "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled", "_x1_prev",
-                 "backlash_learn_rate", "gear", "hybrid", "inconsistent", "mode", "outliers",
-                 "resets", "table", "x")
+                 "_eps_gear", "_eps_n", "_eps_saved", "_es_a", "_es_f", "_es_ref2", "_es_share",
+                 "_fe_b", "_fe_chunk_ticks", "_fe_chunks", "_fe_dj", "_fe_int", "_fe_j", "_fe_n",
+                 "_fe_on", "_fe_p", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears", "_imp_n",
+                 "_imp_run", "_imp_sum", "_init_stay", "_inv_ratio", "_last_torque", "_learn_sign",
+                 "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
+                 "_r2", "_reengaging", "_res_prev", "_roll", "_scale", "_settle", "_slip_a",
+                 "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run",
+                 "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out",
+                 "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled",
+                 "_x1_prev", "backlash_learn_rate", "gear", "hybrid", "inconsistent", "mode",
+                 "outliers", "resets", "table", "x")
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
@@ -481,6 +508,12 @@ class HybridObserver:
         self._cons_a = table.period_s / CONSISTENCY_TIME_S
         self._cons_ms = 0.0  # running mean square of the consistent engine innovations
         self._approach_s = APPROACH_TICKS * table.period_s
+        share = ENGINE_SIDE_SHARE if hybrid else 0.0
+        self._es_share = share
+        self._es_a = (1.0 - math.exp(-table.settings.engine_speed_period_s / ENGINE_SIDE_TIME_S)
+                      if share > 0.0 else 0.0)
+        self._es_f = 0.0  # the engine side's disagreement, low-passed (engine N m)
+        self._es_ref2 = ENGINE_SIDE_NOISE_FACTOR ** 2 * table.tuning["contact"]["r_diag"][0]
         self._need_init = True
         self._slope_known = False
         # the wheel acceleration of the last completed window (SLOPE_START_WINDOW_S)
@@ -900,6 +933,10 @@ class HybridObserver:
                 r0 = (we - (c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + c[4] * x4
                             + c[5] * x5 + d[0] * u0 + d[1] * u1))
                 rr = r0 * r0
+                if contact and not transient and self._es_a:
+                    self._es_f += self._es_a * (-g.contact_bias_gain * r0 - self._es_f)
+                else:
+                    self._es_f = 0.0
                 self._r2 += rr
                 ms = self._cons_ms
                 if rr > self._cons2 and rr > _CONSISTENCY_K2 * ms:
@@ -1087,6 +1124,11 @@ class HybridObserver:
             out.shaft_torque_nm = math.nan  # the truth may be on the stop already
             out.valid = False
         else:
+            if contact and self._es_f:
+                ms = self._cons_ms
+                ref2 = self._es_ref2
+                torque += (self._es_share if ms <= ref2 else self._es_share * ref2 / ms
+                           ) * self._es_f * i_tot
             out.shaft_torque_nm = torque
             out.valid = True
         out.road_slope_rad = x4
