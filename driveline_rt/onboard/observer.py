@@ -328,6 +328,7 @@ class _GearCoeffs:
         "c",
         "contact",
         "contact_bias_gain",
+        "es_gain",
         "gear",
         "i_total",
         "k",
@@ -455,10 +456,10 @@ class HybridObserver:
                  "_cons_ms", "_contact_run", "_div_count", "_div_e", "_div_ticks", "_div_w",
                  "_drag", "_e_delay_ticks", "_early_leave", "_early_n", "_early_ref", "_early_run",
                  "_early_sgn", "_early_stay", "_early_win", "_early_x2", "_eps", "_eps_a",
-                 "_eps_gear", "_eps_n", "_eps_saved", "_es_a", "_es_f", "_es_ref2", "_es_share",
-                 "_fe_b", "_fe_chunk_ticks", "_fe_chunks", "_fe_dj", "_fe_int", "_fe_j", "_fe_n",
-                 "_fe_on", "_fe_p", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears", "_imp_n",
-                 "_imp_run", "_imp_sum", "_init_stay", "_inv_ratio", "_last_torque", "_learn_sign",
+                 "_eps_gear", "_eps_n", "_eps_saved", "_es_f", "_es_keep", "_es_ref2", "_fe_b",
+                 "_fe_chunk_ticks", "_fe_chunks", "_fe_dj", "_fe_int", "_fe_j", "_fe_n", "_fe_on",
+                 "_fe_p", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears", "_imp_n", "_imp_run",
+                 "_imp_sum", "_init_stay", "_inv_ratio", "_last_torque", "_learn_sign",
                  "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
                  "_r2", "_reengaging", "_res_prev", "_roll", "_scale", "_settle", "_slip_a",
                  "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run",
@@ -508,11 +509,14 @@ class HybridObserver:
         self._cons_a = table.period_s / CONSISTENCY_TIME_S
         self._cons_ms = 0.0  # running mean square of the consistent engine innovations
         self._approach_s = APPROACH_TICKS * table.period_s
+        # the engine side's share, kept as the published correction itself (engine N m): each
+        # new engine speed moves it es_gain r0 - (1 - _es_keep) of the way (ENGINE_SIDE_*)
         share = ENGINE_SIDE_SHARE if hybrid else 0.0
-        self._es_share = share
-        self._es_a = (1.0 - math.exp(-table.settings.engine_speed_period_s / ENGINE_SIDE_TIME_S)
-                      if share > 0.0 else 0.0)
-        self._es_f = 0.0  # the engine side's disagreement, low-passed (engine N m)
+        a = 1.0 - math.exp(-table.settings.engine_speed_period_s / ENGINE_SIDE_TIME_S)
+        self._es_keep = 1.0 - a
+        for gc in self._gears:
+            gc.es_gain = -share * a * gc.contact_bias_gain
+        self._es_f = 0.0
         self._es_ref2 = ENGINE_SIDE_NOISE_FACTOR ** 2 * table.tuning["contact"]["r_diag"][0]
         self._need_init = True
         self._slope_known = False
@@ -933,8 +937,8 @@ class HybridObserver:
                 r0 = (we - (c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + c[4] * x4
                             + c[5] * x5 + d[0] * u0 + d[1] * u1))
                 rr = r0 * r0
-                if contact and not transient and self._es_a:
-                    self._es_f += self._es_a * (-g.contact_bias_gain * r0 - self._es_f)
+                if contact and not transient:
+                    self._es_f = self._es_keep * self._es_f + g.es_gain * r0
                 else:
                     self._es_f = 0.0
                 self._r2 += rr
@@ -1127,8 +1131,7 @@ class HybridObserver:
             if contact and self._es_f:
                 ms = self._cons_ms
                 ref2 = self._es_ref2
-                torque += (self._es_share if ms <= ref2 else self._es_share * ref2 / ms
-                           ) * self._es_f * i_tot
+                torque += (self._es_f if ms <= ref2 else self._es_f * ref2 / ms) * i_tot
             out.shaft_torque_nm = torque
             out.valid = True
         out.road_slope_rad = x4
