@@ -17,7 +17,10 @@ Per tick, in filter form (see ``design.gains``):
    unobservable states are zero: θ_b is held in contact; Δθ and θ_b are not corrected in
    backlash, where the prediction propagates them by Eqs. (12)–(13));
 3. publish the shaft torque of Eq. (3), ``k (Δθ − θ_b) + c (θ̇_m/i − θ̇_w − θ̇_b)``, which is
-   ``c·h(x)`` in contact (``θ̇_b = 0``) and exactly zero in backlash (``θ̇_b = h(x)``);
+   ``c·h(x)`` in contact (``θ̇_b = 0``) and exactly zero in backlash (``θ̇_b = h(x)``); the
+   hybrid adds in contact a share of what the engine-speed innovation says the model misses
+   (``ENGINE_SIDE_*``), and withholds a tick the engine speed does not fit
+   (``CONSISTENCY_*``) or one just before the model's own stop (``APPROACH_TICKS``);
 4. predict with the mode's exact-ZOH model, keeping ``θ_b`` within ``[−α, α]``.
 
 After a decoupled phase (a shift) the start is a guess: the model starts on the stop of the
