@@ -301,6 +301,28 @@ def test_a_gain_table_with_a_nan_fails_check_and_replay(capsys, sim, tmp_path):
     assert "gears.3.contact.gains.both: not a finite number" in one_error_line(err, "replay")
 
 
+@pytest.mark.parametrize(("tuning", "expected"), [
+    ({}, "tuning.contact.r_diag: missing or malformed"),
+    ({"contact": {"r_diag": [float("nan"), 0.0004]}}, "tuning.contact.r_diag.0: nan"),
+    ({"contact": {"r_diag": [-0.01, 0.0004]}}, "tuning.contact.r_diag.0: -0.01"),
+])
+def test_a_gain_table_whose_engine_speed_noise_is_missing_or_not_positive_is_exit_2(
+        capsys, sim, tmp_path, tuning, expected):
+    """The observer scales its engine side's share by the design's engine-speed noise: a
+    hand-edited table without it must not start (a NaN there published NaN as valid)."""
+    table = json.loads((CONFIG_DIR / "gains_truck_4x2.json").read_text(encoding="utf-8"))
+    table["tuning"] = tuning
+    bad = tmp_path / "gains.json"
+    bad.write_text(json.dumps(table), encoding="utf-8")
+    cfg = _service_config(tmp_path, gain_table=bad)
+    code, out, _ = run_cli(capsys, "check", "--config", str(cfg))
+    assert code == 2
+    assert f"{bad}: {expected}" in out
+    code, _, err = run_cli(capsys, "replay", str(sim["log"]), "--offline", "--config", str(cfg))
+    assert code == 2
+    assert expected in one_error_line(err, "replay")
+
+
 def test_an_infinite_number_in_the_service_config_is_exit_2(capsys, sim, tmp_path):
     cfg = _service_config(tmp_path)
     text = cfg.read_text(encoding="utf-8")

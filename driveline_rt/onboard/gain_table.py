@@ -134,6 +134,12 @@ class GainTable:
         return self.settings.period_s
 
     @property
+    def engine_speed_noise_var(self) -> float:
+        """The engine-speed noise variance (rad²/s²) the contact gains were designed for
+        (``tuning.contact.r_diag[0]``): the observer scales its engine side's share by it."""
+        return float(self.tuning["contact"]["r_diag"][0])
+
+    @property
     def n_gears(self) -> int:
         return len(self.gears)
 
@@ -192,6 +198,14 @@ def table_from_json(d: dict, source: str = "<string>") -> GainTable:
     if bad is not None:
         raise ConfigError(f"{source}: {bad}: not a finite number (NaN or inf); run "
                           "`driveline-rt design` again")
+    try:
+        r_e = table.engine_speed_noise_var
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{source}: tuning.contact.r_diag: missing or malformed ({exc!r}); "
+                          "run `driveline-rt design` again") from exc
+    if not (math.isfinite(r_e) and r_e > 0.0):
+        raise ConfigError(f"{source}: tuning.contact.r_diag.0: {r_e}: not a positive finite "
+                          "variance; run `driveline-rt design` again")
     return table
 
 

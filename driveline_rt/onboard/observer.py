@@ -520,7 +520,7 @@ class HybridObserver:
         for gc in self._gears:
             gc.es_gain = -share * a * gc.contact_bias_gain
         self._es_f = 0.0
-        self._es_ref2 = ENGINE_SIDE_NOISE_FACTOR ** 2 * table.tuning["contact"]["r_diag"][0]
+        self._es_ref2 = ENGINE_SIDE_NOISE_FACTOR ** 2 * table.engine_speed_noise_var
         self._need_init = True
         self._slope_known = False
         # the wheel acceleration of the last completed window (SLOPE_START_WINDOW_S)
