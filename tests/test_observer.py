@@ -602,10 +602,11 @@ def test_hybrid_tracks_its_own_model_through_the_backlash_better_than_linear():
     assert err_h < 0.5 * err_l
 
 
-def _published_rms(truth: np.ndarray, *ests: np.ndarray) -> list[float]:
-    """Each estimate's RMS error from 2 s on, over the ticks all of them published."""
+def _published_rms(truth: np.ndarray, *ests: np.ndarray, from_tick: int = 200) -> list[float]:
+    """Each estimate's RMS error from ``from_tick`` on (2 s), over the ticks all of them
+    published."""
     shown = np.logical_and.reduce([np.isfinite(e) for e in ests])
-    shown[:200] = False
+    shown[:from_tick] = False
     return [float(np.sqrt(np.mean((e[shown] - truth[shown]) ** 2))) for e in ests]
 
 
@@ -638,15 +639,11 @@ def test_an_engine_torque_offset_is_learned_in_the_backlash_and_taken_out(monkey
     assert 30.0 < obs.torque_offset_nm_est < 72.0
 
     # from 3 s on (after a few crossings of the backlash), on the ticks all three published
-    shown = np.isfinite(est) & np.isfinite(est_clean) & np.isfinite(est_unlearned)
-    shown[:300] = False
-
-    def rms(e):
-        return float(np.sqrt(np.mean((e[shown] - truth[shown]) ** 2)))
-
+    learned, clean, unlearned = _published_rms(truth, est, est_clean, est_unlearned,
+                                               from_tick=300)
     # unlearned, the 60 N m are 60 i at the wheels in contact
-    assert rms(est_unlearned) > 1.5 * rms(est_clean)
-    assert rms(est) < rms(est_clean) + 0.67 * (rms(est_unlearned) - rms(est_clean))
+    assert unlearned > 1.5 * clean
+    assert learned < clean + 0.67 * (unlearned - clean)
 
 
 def test_the_torque_offset_is_learned_only_in_backlash_mode_and_never_by_the_baselines():

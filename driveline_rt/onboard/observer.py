@@ -106,7 +106,7 @@ APPROACH_TICKS = 1.0
 #: In contact the published torque is the model's plus this share of what the engine side's
 #: balance says the model misses. A lasting engine-speed innovation r means the model's shaft
 #: torque disagrees with i (u - b w_e - J dw_e/dt): the filter's steady correction K r
-#: balances a drift B du, so du = K r / B (contact mode's gains, ``contact_bias_gain``) is
+#: balances a drift B du, so du = K r / B (contact mode's gains, ``_GearCoeffs.es_gain``) is
 #: that disagreement as an engine torque. The designed gains correct the twist from it only
 #: slowly (its process noise is small: a stiff shaft), so on a truck whose stiffness, mass
 #: or gap is not the file's the twist lags the engine (seed 2026: the tick's torque error
@@ -330,7 +330,6 @@ class _GearCoeffs:
         "bias_wait",
         "c",
         "contact",
-        "contact_bias_gain",
         "es_gain",
         "gear",
         "i_total",
@@ -349,7 +348,8 @@ class _GearCoeffs:
     )
 
     def __init__(self, g: GearTable, period_s: float, settle_periods: float,
-                 ratio_tolerance: float, wheel_speed_period_s: float) -> None:
+                 ratio_tolerance: float, wheel_speed_period_s: float,
+                 engine_side_step: float) -> None:
         p = g.two_mass
         self.gear = g.gear
         self.ratio = g.ratio
@@ -369,9 +369,11 @@ class _GearCoeffs:
         b_u = self.backlash.Bd[0]
         k_e = self.backlash.gains[1][0]
         self.bias_gain = k_e / b_u if b_u > 0.0 else 0.0
-        # the same balance in contact mode (ENGINE_SIDE_SHARE)
+        # the same balance in contact mode: the engine side's share (ENGINE_SIDE_*) moves by
+        # this times each engine innovation (engine_side_step: share x low-pass step)
         b_c = self.contact.Bd[0]
-        self.contact_bias_gain = self.contact.gains[1][0] / b_c if b_c > 0.0 else 0.0
+        self.es_gain = (-engine_side_step * self.contact.gains[1][0] / b_c if b_c > 0.0
+                        else 0.0)
         self.transient = tuple(
             tuple(tuple(float(v) for row in step[s] for v in row) for s in _SUBSETS)
             for step in g.contact.transient)
@@ -486,8 +488,15 @@ class HybridObserver:
         self._claim_shift = claim_through_shift
         self._reengaging = True  # not seen coupled since the last (re-)initialisation
         self.hybrid = hybrid
+        # the engine side's share, kept as the published correction itself (engine N m): each
+        # new engine speed moves it by es_gain r0 and keeps _es_keep of it (ENGINE_SIDE_*)
+        a = 1.0 - math.exp(-table.settings.engine_speed_period_s / ENGINE_SIDE_TIME_S)
+        self._es_keep = 1.0 - a
+        self._es_f = 0.0
+        self._es_ref2 = ENGINE_SIDE_NOISE_FACTOR ** 2 * table.engine_speed_noise_var
         self._gears = tuple(_GearCoeffs(g, table.period_s, settle_periods, ratio_tolerance,
-                                        table.settings.wheel_speed_period_s)
+                                        table.settings.wheel_speed_period_s,
+                                        (ENGINE_SIDE_SHARE if hybrid else 0.0) * a)
                             for g in table.gears)
         self._n_gears = len(self._gears)
         self._roll = table.resistance_roll_nm
@@ -512,15 +521,6 @@ class HybridObserver:
         self._cons_a = table.period_s / CONSISTENCY_TIME_S
         self._cons_ms = 0.0  # running mean square of the consistent engine innovations
         self._approach_s = APPROACH_TICKS * table.period_s
-        # the engine side's share, kept as the published correction itself (engine N m): each
-        # new engine speed moves it es_gain r0 - (1 - _es_keep) of the way (ENGINE_SIDE_*)
-        share = ENGINE_SIDE_SHARE if hybrid else 0.0
-        a = 1.0 - math.exp(-table.settings.engine_speed_period_s / ENGINE_SIDE_TIME_S)
-        self._es_keep = 1.0 - a
-        for gc in self._gears:
-            gc.es_gain = -share * a * gc.contact_bias_gain
-        self._es_f = 0.0
-        self._es_ref2 = ENGINE_SIDE_NOISE_FACTOR ** 2 * table.engine_speed_noise_var
         self._need_init = True
         self._slope_known = False
         # the wheel acceleration of the last completed window (SLOPE_START_WINDOW_S)
