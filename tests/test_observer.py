@@ -746,6 +746,23 @@ def test_a_rev_up_and_an_upshift_split_the_eec1_error_into_offset_and_scale():
     assert _claimed_error(obs, -250.0) < _claimed_error(obs, 1200.0)
 
 
+def test_a_rev_up_on_an_engine_lighter_than_the_file_still_teaches_the_eec1_error():
+    """A downshift's rev-up: J ω̇ runs up to 1.2 kN m within the phase, so an engine 10 %
+    lighter than the table's spreads its chunks' errors by some 80 N m. They are the EEC1
+    error plus an inertia term: each chunk is a row of the (β, s, δ) filter, which sees the
+    lighter engine and learns an error of the right sign. (One phase cannot split three
+    unknowns: the priors share it. Taken as one measurement at the mean of its agreeing
+    chunks, the last ones, the phase taught −17 N m at no torque and −21 at 1 kN m.)"""
+    obs = HybridObserver(TABLE)
+    _free_engine_run(obs, offset_nm=45.0, torque_end_nm=1500.0, inertia_scale=0.9, end=False)
+    errors = [c.error_nm for c in obs._fe_chunks]
+    assert max(errors) - min(errors) > 2.0 * observer_mod.FREE_AGREE_NM
+    obs.step(coupled_inputs(4), ObserverOutputs())  # the phase ends
+    assert obs._fe_dj < -0.03  # the lighter engine, seen
+    for claimed in (0.0, 1000.0):
+        assert 5.0 < _claimed_error(obs, claimed) < 45.0
+
+
 def test_a_clutch_gripping_again_is_left_out_of_the_free_engine_offset():
     clean = HybridObserver(TABLE)
     _free_engine_run(clean, offset_nm=45.0, ticks=30)

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import copy
 import math
+import statistics
 from collections import deque
 from typing import NamedTuple
 
@@ -223,25 +224,47 @@ SLOPE_START_MAX_RAD = 0.3
 #: J ω̇ = true torque − b ω with the table's engine alone, so what the claimed torque has beyond
 #: that is EEC1's error there. It is measured over chunks of this length (s), ...
 FREE_CHUNK_S = 0.05
-#: ... and the longest run of chunks within this of the run's mean (N m) is the measurement:
-#: the clutch gripping again (the closing, still 'shift in process' and 'disengaged') adds its
-#: torque, some hundreds of N m within 50 ms; the run's last chunk, which the grip may have
-#: begun in, is left out when a chunk broke the run.
+#: ... and each chunk is one row of the measurement, claimed − (J ω̇ + b ω) = β + s · claimed
+#: + δ · J ω̇ (below). Chunks whose error is beyond this (N m) of the phase's median error,
+#: plus FREE_SPREAD times their J ω̇'s distance from its median, are left out: the clutch
+#: gripping again (the closing, still 'shift in process' and 'disengaged') adds its torque,
+#: some hundreds of N m within 50 ms, and an idle governor catching the engine a spike of as
+#: much (seed 4242 case_0031: −283 N m among chunks of 48-118).
 FREE_AGREE_NM = 30.0
+#: ... what an engine inertia off by up to this share (3 σ of FREE_P_INERTIA) makes chunks
+#: disagree by. In a downshift's rev-up J ω̇ runs from 0 to 1.8 kN m within the phase, so an
+#: inertia 10 % off spreads the chunks by 100-200 N m: before, only the longest run of
+#: chunks agreeing within FREE_AGREE_NM was taken (one measurement at its mean torque), and a
+#: rev-up's chunks never agreed (seed 4242 case_0093: errors 9, −90, −36, 29 N m at J ω̇ 0.25-
+#: 1.7 kN m, nothing learned, 70 % of peak off; 22.9 now).
+FREE_SPREAD = 0.3
 #: ... of at least this many chunks.
 FREE_MIN_CHUNKS = 2
 #: The error is taken as an offset and a scale, claimed − true = β + s · claimed (J1939's
-#: percent torque is a model's, off in both), and a run is one measurement of it at the run's
-#: mean torque: an upshift's at −250 N m, a downshift's rev-up at up to full torque. A Kalman
-#: filter on (β, s) (and δ, below) splits each between them, from these prior standard
-#: deviations (N m, -)
-#: and this measurement noise (N m; a run's chunks scatter by 5-15 N m in the shipped 1 -> 6
-#: upshift). Against learning only an offset, from runs below 600 N m (seeds 2026, 7, 4242,
-#: 31337, sum of the 800 hybrid RMS changes in points of peak): -120 with this split, -89
-#: with a run's error all taken as offset, -49 with a rev-up's all taken as scale.
+#: percent torque is a model's, off in both), measured at a phase's torques: an upshift's
+#: near −250 N m, a downshift's rev-up up to full torque. A Kalman filter on (β, s) (and δ,
+#: below) splits each phase between them, from these prior standard deviations (N m, -)
+#: and this measurement noise (N m; chunks scatter by 5-15 N m in the shipped 1 -> 6
+#: upshift), plus FREE_JITTER of the chunk's J ω̇ (its engine speeds' timestamps jitter by
+#: some 0.3 ms: 1-2 % of a 50 ms chunk's slope). Each of a phase's n chunks counts with √n
+#: times that noise, so a phase weighs as one measurement however long it is, and its
+#: chunks' spread of J ω̇ is what tells δ apart: every chunk at full weight let a 2-3 s
+#: neutral in a coast, whose clutch stays closed (the gearbox input turns with the engine,
+#: beyond the table's engine), teach offsets of the wrong sign (seed 2026: 6 coast cases
+#: 1.4-13.9 points worse). Against one measurement per phase (the longest agreeing run):
+#: seeds 2026, 7, 4242, 31337 p50 / p90 / p95 2.84 / 6.47 / 9.52, 2.93 / 5.96 / 8.80, 2.68 /
+#: 7.27 / 13.89, 3.01 / 6.89 / 8.13 -> 2.80 / 6.06 / 9.02, 2.92 / 5.96 / 8.27, 2.69 / 7.16 /
+#: 13.87, 2.97 / 5.91 / 8.01, 26 cases better by more than a point, 5 worse; seeds 555 and
+#: 9001 (not used to choose): 9.03 -> 9.04, 9.59 -> 8.70, 8 better, none worse
+#: (benchmarks/accuracy.md, "Session 19"). The split against learning only an offset, from
+#: runs below 600 N m (seeds 2026, 7, 4242, 31337, sum of the 800 hybrid RMS changes in
+#: points of peak): -120 with it, -89 with a run's error all taken as offset, -49 with a
+#: rev-up's all taken as scale.
 FREE_P_BIAS_NM = 69.0
 FREE_P_SCALE = 0.03
 FREE_R_NM = 15.0
+FREE_JITTER = 0.02
+
 #: The engine's inertia is the vehicle file's, and a truck's is not: a flywheel variant, a fan
 #: whose viscous clutch is in. Its error δ shows in a free phase as δ · J ω̇ (some −600 N m in
 #: an upshift: 10 % is 60 N m), which taken as EEC1's error would be applied in contact, where
@@ -274,25 +297,15 @@ class _Chunk(NamedTuple):
     inertia_nm: float  # J ω̇ with the table's J
 
 
-def _longest_agreeing_run(chunks: list[_Chunk]) -> list[_Chunk]:
-    """The longest run of consecutive chunks whose errors stay within FREE_AGREE_NM of the
-    run's mean so far; a run a chunk broke loses its last chunk."""
-    best: list[_Chunk] = []
-    run: list[_Chunk] = []
-    for c in (*chunks, None):  # None: the phase's end breaks no run
-        if c is not None and run:
-            mean = sum(x.error_nm * x.length_s for x in run) / sum(x.length_s for x in run)
-            if -FREE_AGREE_NM < c.error_nm - mean < FREE_AGREE_NM:
-                run.append(c)
-                continue
-        elif c is not None:
-            run.append(c)
-            continue
-        kept = run[:-1] if c is not None else run
-        if len(kept) > len(best):
-            best = kept
-        run = [c] if c is not None else []
-    return best
+def _chunks_an_inertia_error_explains(chunks: list[_Chunk]) -> list[_Chunk]:
+    """The chunks whose error is within FREE_AGREE_NM + FREE_SPREAD |J ω̇ − its median| of the
+    median error: what an engine inertia off by up to FREE_SPREAD can make them disagree by."""
+    if not chunks:
+        return []
+    e_mid = statistics.median(c.error_nm for c in chunks)
+    a_mid = statistics.median(c.inertia_nm for c in chunks)
+    return [c for c in chunks
+            if abs(c.error_nm - e_mid) <= FREE_AGREE_NM + FREE_SPREAD * abs(c.inertia_nm - a_mid)]
 
 
 class _ModeCoeffs:
@@ -1378,24 +1391,27 @@ class HybridObserver:
         self._fe_sums[:] = (1.0, 0.0, 0.0, 0.0, 0.0)
 
     def _end_free_phase(self) -> None:
-        """The free-engine phase is over: the longest run of agreeing chunks, if long enough,
-        updates the offset and scale estimates (``FREE_P_*``)."""
+        """The free-engine phase is over: its chunks that agree (``FREE_AGREE_NM``), if enough,
+        update the offset, scale and inertia estimates (``FREE_P_*``)."""
         self._fe_on = False
-        run = _longest_agreeing_run(self._fe_chunks)
+        chunks = _chunks_an_inertia_error_explains(self._fe_chunks)
         self._fe_chunks.clear()
-        if len(run) < FREE_MIN_CHUNKS:
+        if len(chunks) < FREE_MIN_CHUNKS:
             return
-        t_run = sum(c.length_s for c in run)
-        error = sum(c.error_nm * c.length_s for c in run) / t_run
-        u = sum(c.torque_nm * c.length_s for c in run) / t_run
-        a = sum(c.inertia_nm * c.length_s for c in run) / t_run
+        root_n = math.sqrt(len(chunks))
+        for c in chunks:
+            self._free_update(c.error_nm, c.torque_nm, c.inertia_nm,
+                              root_n * math.hypot(FREE_R_NM, FREE_JITTER * c.inertia_nm))
+
+    def _free_update(self, error: float, u: float, a: float, r_nm: float) -> None:
+        """One measurement of claimed − true = β + s u + δ J ω̇ into the (β, s, δ) filter."""
         pbb, pbs, pbd, pss, psd, pdd = self._fe_p
         ph0 = pbb + u * pbs + a * pbd  # P hᵀ, h = [1, u, J ω̇]
         ph1 = pbs + u * pss + a * psd
         ph2 = pbd + u * psd + a * pdd
-        sv = ph0 + u * ph1 + a * ph2 + FREE_R_NM * FREE_R_NM
-        k0, k1, k2 = ph0 / sv, ph1 / sv, ph2 / sv
+        sv = ph0 + u * ph1 + a * ph2 + r_nm * r_nm
         innovation = error - (self._beta + self._scale * u + self._fe_dj * a)
+        k0, k1, k2 = ph0 / sv, ph1 / sv, ph2 / sv
         self.set_torque_offset(self._beta + k0 * innovation)
         self.set_torque_scale(self._scale + k1 * innovation)
         self._fe_dj += k2 * innovation
