@@ -239,3 +239,60 @@ def test_the_warm_benchmarks_earlier_drives_are_the_same_truck_on_other_drives(m
         assert prev["seed"] != case["seed"]
         scenario_from_dict(prev)  # a scenario file simulate would take
     assert len({json.dumps(p["engine_torque_nm"]) for p in earlier}) == len(earlier)
+
+
+def test_the_eec1_floor_is_the_errors_ratio_times_until_the_truth_first_shows_it(monkeypatch):
+    """benchmarks/campaign_floor.py: before the truth's first backlash or declutched tick the
+    floor estimator is off by i (bias + scale · true torque); from then on by nothing; where
+    the driveline is not engaged it claims nothing."""
+    floor = _benchmark_script("campaign_floor", monkeypatch)
+    t = np.arange(0.0, 6.0, 0.01)
+    engine = np.full(t.shape, 500.0)
+    gear = np.where(t < 4.0, 1, 2)
+    in_backlash = (t >= 3.0) & (t < 3.1)
+    engaged = np.ones(t.shape, dtype=bool)
+    engaged[(t >= 3.9) & (t < 4.1)] = False  # a shift
+    ratios = [40.0, 30.0]
+    err, t_reveal = floor.eec1_floor_error(t, engine, gear, in_backlash, engaged, ratios,
+                                           bias_nm=50.0, scale=0.02)
+    assert t_reveal == pytest.approx(3.0)
+    assert np.allclose(err[t < 3.0], 40.0 * (50.0 + 0.02 * 500.0))
+    assert np.all(err[(t > 3.0) & engaged] == 0.0)
+    assert np.all(np.isnan(err[~engaged]))
+    # the floor: RMS over the engaged samples from 2 s on, % of the peak
+    shaft = np.full(t.shape, 12000.0)
+    late = (t >= 2.0) & engaged
+    expected = 100.0 * 2400.0 * math.sqrt(np.mean(t[late] < 3.0)) / 12000.0
+    assert floor.floor_figures(t, shaft, err) == pytest.approx(expected)
+    # never revealed: the whole drive
+    err, t_reveal = floor.eec1_floor_error(t, engine, np.ones(t.shape, int),
+                                           np.zeros(t.shape, bool), np.ones(t.shape, bool),
+                                           ratios, bias_nm=-30.0, scale=0.0)
+    assert t_reveal == math.inf and np.allclose(err, -1200.0)
+    # no EEC1 error: no floor
+    err, _ = floor.eec1_floor_error(t, engine, gear, in_backlash, engaged, ratios, 0.0, 0.0)
+    assert floor.floor_figures(t, shaft, err) == 0.0
+
+
+def test_the_floor_benchmark_sums_a_campaign_and_names_its_worst_cases_floors(monkeypatch):
+    floor = _benchmark_script("campaign_floor", monkeypatch)
+    floors = [{"case": f"case_{k:04d}", "floor_rms_pct": float(k), "first_reveal_s": 3.0}
+              for k in range(20)] + [{"case": "case_0020", "floor_rms_pct": math.nan,
+                                      "first_reveal_s": math.nan, "error": "boom"}]
+    rows = [{"case": f"case_{k:04d}", "estimator": "hybrid", "torque_rms_pct_of_peak": 20.0 - k}
+            for k in range(20)]
+    out = floor.summary(floors, rows)
+    assert out["n"] == 20 and out["failed"] == 1
+    assert out["floor_rms_pct_max"] == 19.0
+    assert out["floor_rms_pct_p50"] == pytest.approx(9.5)
+    assert out["worst_cases"][0] == {"case": "case_0000", "hybrid_rms_pct": 20.0,
+                                     "floor_rms_pct": 0.0, "first_reveal_s": 3.0}
+    assert len(out["worst_cases"]) == floor.N_WORST
+
+
+def test_the_floor_benchmark_on_a_folder_that_is_no_campaign_says_so_and_exits_2(
+        tmp_path, monkeypatch, capsys):
+    floor = _benchmark_script("campaign_floor", monkeypatch)
+    assert floor.main([str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(tmp_path) in err[0] and "not a campaign directory" in err[0]
