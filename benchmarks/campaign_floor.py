@@ -23,7 +23,7 @@ as the twin is as likely a draw). Prints them with the campaign's own hybrid fig
 worst cases' floors, as JSON (``--json``) or a table.
 
     driveline-rt campaign --n 200 --seed 2026 --out /tmp/c200 --duration 12
-    python benchmarks/campaign_floor.py /tmp/c200 --workers 2      # 5 min on 2 cores
+    python benchmarks/campaign_floor.py /tmp/c200 --workers 2      # 7-11 min on 2 busy cores
 """
 
 from __future__ import annotations
