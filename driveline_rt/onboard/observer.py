@@ -292,7 +292,6 @@ class _Chunk(NamedTuple):
     """One 50 ms chunk of a free-engine phase, as its means."""
 
     error_nm: float  # claimed − (J ω̇ + b ω)
-    length_s: float
     torque_nm: float  # claimed
     inertia_nm: float  # J ω̇ with the table's J
 
@@ -1379,7 +1378,7 @@ class HybridObserver:
             if den > 0.0:
                 error = -self._fe_j * (sm[0] * sm[4] - sm[1] * sm[3]) / den
                 # J ω̇ = (u − b ω) − error, both as the chunk's means
-                self._fe_chunks.append(_Chunk(error, t, self._fe_u / self._fe_n,
+                self._fe_chunks.append(_Chunk(error, self._fe_u / self._fe_n,
                                               self._fe_int / t - error))
             self._free_engine_restart(we)  # this speed starts the next chunk too
 
