@@ -287,18 +287,25 @@ def test_check_fails_an_infinite_backlash(capsys, tmp_path):
     assert not out.rstrip().endswith("would start with this config")
 
 
-def test_a_gain_table_with_a_nan_fails_check_and_replay(capsys, sim, tmp_path):
-    table = json.loads((CONFIG_DIR / "gains_truck_4x2.json").read_text(encoding="utf-8"))
-    table["gears"][3]["contact"]["gains"]["both"][2][1] = float("nan")
+def _edited_gain_table_is_refused(capsys, sim, tmp_path: Path, table: dict, expected: str):
+    """``check`` and ``replay`` with ``table`` as the service's gain table exit 2, check naming
+    the file and ``expected``, replay ``expected`` in its one error line."""
     bad = tmp_path / "gains.json"
     bad.write_text(json.dumps(table), encoding="utf-8")  # json writes NaN, as a hand edit would
     cfg = _service_config(tmp_path, gain_table=bad)
     code, out, _ = run_cli(capsys, "check", "--config", str(cfg))
     assert code == 2
-    assert f"{bad}: gears.3.contact.gains.both: not a finite number" in out
+    assert f"{bad}: {expected}" in out
     code, _, err = run_cli(capsys, "replay", str(sim["log"]), "--offline", "--config", str(cfg))
     assert code == 2
-    assert "gears.3.contact.gains.both: not a finite number" in one_error_line(err, "replay")
+    assert expected in one_error_line(err, "replay")
+
+
+def test_a_gain_table_with_a_nan_fails_check_and_replay(capsys, sim, tmp_path):
+    table = json.loads((CONFIG_DIR / "gains_truck_4x2.json").read_text(encoding="utf-8"))
+    table["gears"][3]["contact"]["gains"]["both"][2][1] = float("nan")
+    _edited_gain_table_is_refused(capsys, sim, tmp_path, table,
+                                  "gears.3.contact.gains.both: not a finite number")
 
 
 @pytest.mark.parametrize(("tuning", "expected"), [
@@ -312,15 +319,7 @@ def test_a_gain_table_whose_engine_speed_noise_is_missing_or_not_positive_is_exi
     hand-edited table without it must not start (a NaN there published NaN as valid)."""
     table = json.loads((CONFIG_DIR / "gains_truck_4x2.json").read_text(encoding="utf-8"))
     table["tuning"] = tuning
-    bad = tmp_path / "gains.json"
-    bad.write_text(json.dumps(table), encoding="utf-8")
-    cfg = _service_config(tmp_path, gain_table=bad)
-    code, out, _ = run_cli(capsys, "check", "--config", str(cfg))
-    assert code == 2
-    assert f"{bad}: {expected}" in out
-    code, _, err = run_cli(capsys, "replay", str(sim["log"]), "--offline", "--config", str(cfg))
-    assert code == 2
-    assert expected in one_error_line(err, "replay")
+    _edited_gain_table_is_refused(capsys, sim, tmp_path, table, expected)
 
 
 def test_an_infinite_number_in_the_service_config_is_exit_2(capsys, sim, tmp_path):
