@@ -659,6 +659,61 @@ def test_the_torque_offset_is_learned_only_in_backlash_mode_and_never_by_the_bas
     assert lin.torque_offset_nm_est == 0.0
 
 
+def _ended_stay(obs: HybridObserver, gear_index: int, n: int, error_nm: float,
+                claimed_nm: float = 300.0, shallow: bool = False) -> float:
+    """A backlash stay of ``n`` counted ticks whose engine torque error averaged ``error_nm``
+    ends at a stop (``shallow``: the one it left, hardly leaving it); the offset estimate
+    after it."""
+    obs._bias_sum, obs._bias_u, obs._bias_n = n * error_nm, n * claimed_nm, n
+    obs._stay_update(obs._gears[gear_index], n, shallow)
+    return obs.torque_offset_nm_est
+
+
+def test_a_long_backlash_stay_teaches_most_of_the_offset_and_a_short_one_little():
+    resolved = next(k for k, g in enumerate(HybridObserver(TABLE)._gears) if g.learn_resolved)
+    # 50 ticks: the stays the truth spent in its gap scatter by some 4-10 N m (STAY_*)
+    assert _ended_stay(HybridObserver(TABLE), resolved, 50, 50.0) > 0.8 * 50.0
+    # 3 ticks: mostly the switch's transient
+    assert _ended_stay(HybridObserver(TABLE), resolved, 3, 50.0) < 0.3 * 50.0
+    # a stay that hardly left the stop it came back to may be a truth that never left it
+    assert _ended_stay(HybridObserver(TABLE), resolved, 50, 50.0, shallow=True) < 0.6 * 50.0
+    # the second of two equal stays adds less: the filter knows the offset better by then
+    obs = HybridObserver(TABLE)
+    first = _ended_stay(obs, resolved, 20, 50.0)
+    second = _ended_stay(obs, resolved, 20, 50.0 - first) - first
+    assert 0.0 < second < 50.0 - first
+
+
+def test_a_gear_whose_wheel_speeds_do_not_resolve_it_learns_the_offset_from_a_stay_less():
+    gears = HybridObserver(TABLE)._gears
+    resolved = next(k for k, g in enumerate(gears) if g.learn_resolved)
+    unresolved = next((k for k, g in enumerate(gears) if not g.learn_resolved), None)
+    if unresolved is None:  # HRW resolves every gear of the shipped table: make one
+        unresolved = resolved
+        obs = HybridObserver(TABLE)
+        obs._gears[unresolved].learn_resolved = False
+    else:
+        obs = HybridObserver(TABLE)
+    assert 0.0 < _ended_stay(obs, unresolved, 20, 50.0) < _ended_stay(
+        HybridObserver(TABLE), resolved, 20, 50.0)
+
+
+def test_the_offset_filter_still_learns_after_a_long_drive(monkeypatch):
+    """Without a floor on its variance the filter would, after a few thousand stays, take no
+    notice of an EEC1 error that moved (``FREE_P_BIAS_MIN_NM``)."""
+    def moved_by_a_change_after(n_stays: int) -> float:
+        obs = HybridObserver(TABLE)
+        for _ in range(n_stays):
+            obs._free_update(60.0, 300.0, 0.0, 20.0)
+        before = obs.torque_offset_nm_est
+        obs._free_update(0.0, 300.0, 0.0, 20.0)
+        return before - obs.torque_offset_nm_est
+
+    assert moved_by_a_change_after(3000) > 0.15 * 60.0
+    monkeypatch.setattr(observer_mod, "FREE_P_BIAS_MIN_NM", 0.0)
+    assert moved_by_a_change_after(3000) < 0.02 * 60.0
+
+
 def _free_engine_run(obs: HybridObserver, offset_nm: float, scale: float = 0.0,
                      ticks: int = 20, torque_end_nm: float = -250.0, grip_nm_s: float = 0.0,
                      grip_after: int = 10**9, end: bool = True,
@@ -1092,7 +1147,7 @@ def test_the_early_contact_check_leaves_a_contact_the_engine_feels_alone(monkeyp
 def test_a_gear_the_wheel_speeds_do_not_resolve_still_learns_the_torque_offset(monkeypatch):
     """EBC2's 100 ms wheel speeds put fewer than three samples into half a period of gear 6's
     first mode, so the backlash learner stays off there; the offset learner still takes each
-    stay, at a quarter of the weight (``BIAS_UNRESOLVED_TIME_S``). Seed 2026 case 79 (a dwell
+    stay, as a measurement twice as noisy (``STAY_UNRESOLVED_FACTOR``). Seed 2026 case 79 (a dwell
     in gear 6, EEC1 bias −2.475 % of the reference torque): −59 N m learned against −57, and
     the torque 3.0 against 5.6 % of peak RMS without it, when this was written."""
     from simcache import simulate_cached
@@ -1121,7 +1176,7 @@ def test_a_gear_the_wheel_speeds_do_not_resolve_still_learns_the_torque_offset(m
         return pipe.observer.torque_offset_nm_est, fig["torque_rms_pct_of_peak"]
 
     learned, rms_with = run()
-    monkeypatch.setattr(observer_mod, "BIAS_UNRESOLVED_TIME_S", math.inf)  # as before
+    monkeypatch.setattr(observer_mod, "STAY_UNRESOLVED_FACTOR", math.inf)  # never learned
     unlearned, rms_without = run()
     assert bias_nm < -50.0 and unlearned == 0.0
     assert 1.25 * bias_nm < learned < 0.75 * bias_nm

@@ -127,18 +127,33 @@ ENGINE_SIDE_TIME_S = 0.028
 #: the simulated truck's 0.03-0.14: unscaled, the share turned its steady gear-4 push from
 #: 0.61 to 0.37 x u i and its first estimates after a shift into pulls of -0.9 u i.
 ENGINE_SIDE_NOISE_FACTOR = 1.5
-#: A backlash stay this long (s) moves the EEC1 torque offset estimate all the way to what it
-#: measured; a shorter one in proportion. With the impact and early-contact checks a stay's
-#: ends are about where the truth's are, so the first stays can teach it (a 12 s case of the
-#: campaign has a few; 0.5 s, 1 period and 10 ticks below before: seeds
-#: 2026, 7, 4242, 31337 p50 / p90 3.95 / 8.51 -> 3.88 / 8.06, 24 cases better by more than a
-#: point, 7 worse; seeds 555 and 9001, not used to choose: 3.83 / 7.85 -> 3.73 / 7.62, 9 / 1)
-BIAS_TIME_S = 0.25
-#: ... and this long in a gear whose half period of the first mode holds fewer than three
+#: A backlash stay's mean engine torque error (claimed − true at its mean claimed torque) is
+#: one row of the (β, s, δ) filter of the free-engine phases (FREE_*), of this noise (N m):
+#: STAY_R_NM, and STAY_R_TICKS_NM / n for a stay of n counted ticks. Its first ticks still
+#: carry the switch's transient and its ends the truth's own, a few ticks off the model's:
+#: against the truth's ε, stays the truth spent in its gap scatter by 45, 17, 10 and 4 N m
+#: at 1-10, 10-25, 25-60 and more ticks (four seeds, 1661 stays). Before, each stay moved β
+#: by a fixed share, n ticks / 0.25 s, whatever the filter already knew: a first stay in
+#: gear 8 and the tenth the same, and the scale never (benchmarks/accuracy.md, "Session 20").
+STAY_R_NM = 20.0
+STAY_R_TICKS_NM = 500.0
+#: ... times this in a gear whose half period of the first mode holds fewer than three
 #: wheel speeds (EBC2 from gear 6 up): such a stay's mean is less clean, but never learning
-#: there left the offset of half the campaign's cases unseen (four seeds: 22 cases more than
-#: 1 point better, none worse; at the resolved gears' weight, 3 worse)
-BIAS_UNRESOLVED_TIME_S = 1.0
+#: there left the offset of half the campaign's cases unseen
+STAY_UNRESOLVED_FACTOR = 2.0
+#: ... and times this for a stay that came back to the stop it left without going further from
+#: it than this share of the half gap: a truth near zero torque on its stop and a model that
+#: dipped into its gap with the twist's noise look alike, and such a stay's mean is the shaft
+#: torque (braking_coasting, EBC2: the truth at -240 N m throughout, the model 3 % of its gap
+#: in for 0.4 s, the stay's mean -38 N m against an EEC1 error of 0; 3.6 % of peak at the full
+#: noise, 2.2 with it)
+STAY_SHALLOW = 0.1
+STAY_SHALLOW_FACTOR = 3.0
+#: However many measurements came before, the filter never knows the error at a measurement's
+#: torque better than this (N m; its offset variance is raised to it): with no process noise
+#: a truck that has driven an hour would have stopped learning, and EEC1's error moves with
+#: the engine's temperature and the fuel
+FREE_P_BIAS_MIN_NM = 10.0
 #: Ticks in backlash mode before the offset is learned (the switch's own transient first).
 BIAS_MIN_BACKLASH_TICKS = 5
 #: Periods of the first mode after a (re)start before the offset is learned.
@@ -338,7 +353,6 @@ class _GearCoeffs:
         "alpha_pre",
         "backlash",
         "bias_gain",
-        "bias_time_s",
         "bias_wait",
         "c",
         "contact",
@@ -402,7 +416,6 @@ class _GearCoeffs:
         # truck's 100 ms EBC2 against its 4-5 Hz first mode) the estimate's ringing after a
         # shift passes for reversals, and the backlash estimate ran to its bound
         self.learn_resolved = 0.5 * period_ticks * period_s >= 3.0 * wheel_speed_period_s
-        self.bias_time_s = BIAS_TIME_S if self.learn_resolved else BIAS_UNRESOLVED_TIME_S
         # the ratio is learned from one period of the first mode after the engine torque
         # settled: a mean begun in the ringing of a torque step is biased by its first swing
         self.ratio_wait = round(period_ticks)
@@ -468,22 +481,22 @@ class HybridObserver:
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
     __slots__ = ("_acc_n", "_acc_w", "_acc_w0", "_acc_window", "_after_decoupled", "_approach_s",
-                 "_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_void", "_bl", "_bl_file",
-                 "_bl_kept", "_bl_max", "_bl_min", "_bl_run", "_claim_shift", "_cons2", "_cons_a",
-                 "_cons_ms", "_contact_run", "_div_count", "_div_e", "_div_ticks", "_div_w",
-                 "_drag", "_e_delay_ticks", "_early_leave", "_early_n", "_early_ref", "_early_run",
-                 "_early_sgn", "_early_stay", "_early_win", "_early_x2", "_eps", "_eps_a",
-                 "_eps_gear", "_eps_n", "_eps_saved", "_es_f", "_es_keep", "_es_ref2", "_fe_b",
-                 "_fe_chunk_ticks", "_fe_chunks", "_fe_dj", "_fe_int", "_fe_j", "_fe_n", "_fe_on",
-                 "_fe_p", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears", "_imp_n", "_imp_run",
-                 "_imp_sum", "_init_stay", "_inv_ratio", "_last_torque", "_learn_sign",
+                 "_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_u", "_bias_void", "_bl",
+                 "_bl_file", "_bl_kept", "_bl_max", "_bl_min", "_bl_run", "_claim_shift", "_cons2",
+                 "_cons_a", "_cons_ms", "_contact_run", "_div_count", "_div_e", "_div_ticks",
+                 "_div_w", "_drag", "_e_delay_ticks", "_early_leave", "_early_n", "_early_ref",
+                 "_early_run", "_early_sgn", "_early_stay", "_early_win", "_early_x2", "_eps",
+                 "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_es_f", "_es_keep", "_es_ref2",
+                 "_fe_b", "_fe_chunk_ticks", "_fe_chunks", "_fe_dj", "_fe_int", "_fe_j", "_fe_n",
+                 "_fe_on", "_fe_p", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears", "_imp_n",
+                 "_imp_run", "_imp_sum", "_init_stay", "_inv_ratio", "_last_torque", "_learn_sign",
                  "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
                  "_r2", "_reengaging", "_res_prev", "_roll", "_scale", "_settle", "_slip_a",
-                 "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_steady_run",
-                 "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin", "_twin_out",
-                 "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a", "_w_gap", "_was_coupled",
-                 "_x1_prev", "backlash_learn_rate", "gear", "hybrid", "inconsistent", "mode",
-                 "outliers", "resets", "table", "x")
+                 "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_stay_depth",
+                 "_steady_run", "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin",
+                 "_twin_out", "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a", "_w_gap",
+                 "_was_coupled", "_x1_prev", "backlash_learn_rate", "gear", "hybrid",
+                 "inconsistent", "mode", "outliers", "resets", "table", "x")
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
                  speed_ratio_tolerance: float = 0.2, speed_ratio_time_s: float = 1.0,
@@ -586,21 +599,25 @@ class HybridObserver:
         self._beta = 0.0
         # learned EEC1 scale error, claimed − true = β + s · claimed (FREE_P_*)
         self._scale = 0.0
-        # the covariance of (β, s, δ) the free-engine runs know, upper triangle by rows:
+        # the covariance of (β, s, δ) the free-engine runs and the stays know, upper triangle
+        # by rows:
         # ββ βs βδ ss sδ δδ
         # a calibrated J is known to its stderr (the table says), an uncalibrated one is not
         sd = table.engine_inertia_rel_sd
         sd = max(sd, FREE_P_INERTIA_CALIBRATED) if _isfinite(sd) else FREE_P_INERTIA
         self._fe_p = [FREE_P_BIAS_NM ** 2, 0.0, 0.0, FREE_P_SCALE ** 2, 0.0, sd ** 2]
         self._fe_dj = 0.0  # δ, the engine inertia's relative error (learned, never applied)
-        # the current backlash stay's offset errors, taken in when it ends at a stop: a stay
-        # that never ends (the model in backlash mode, the truth in contact on a stop: its
-        # engine innovation is the shaft torque) or ends in a restart teaches nothing
+        # the current backlash stay's offset errors and claimed torques, taken in when it
+        # ends at a stop: a stay that never ends (the model in backlash mode, the truth in
+        # contact on a stop: its engine innovation is the shaft torque) or ends in a restart
+        # teaches nothing
         self._bias_sum = 0.0
+        self._bias_u = 0.0
         self._bias_n = 0
-        # the stay's newest errors, left out until older than BIAS_END_TICKS: the model
-        # declares contact a little after the truth, whose torque is in its last innovations
-        self._bias_last: deque[float] = deque()
+        # the stay's newest (error, claimed torque), left out until older than BIAS_END_TICKS:
+        # the model declares contact a little after the truth, whose torque is in its last
+        # innovations
+        self._bias_last: deque[tuple[float, float]] = deque()
         self._bias_void = False  # the loop missed ticks in this stay: it teaches nothing
         # the free engine while an AMT synchronises (FREE_*): its inertia (0: not learned),
         # the chunk being summed (engine speed at its start, NaN until one arrives; ∫(u − b ω)
@@ -650,7 +667,8 @@ class HybridObserver:
     @property
     def torque_offset_nm_est(self) -> float:
         """Learned EEC1 torque offset (N m at the engine, claimed − true), taken out of the
-        engine torque: learned in backlash mode, where no torque crosses the driveline."""
+        engine torque: learned in backlash mode, where no torque crosses the driveline, and
+        while an AMT synchronises (``STAY_*``, ``FREE_*``)."""
         return self._beta
 
     def set_torque_offset(self, offset_nm: float) -> None:
@@ -660,7 +678,8 @@ class HybridObserver:
     @property
     def torque_scale_est(self) -> float:
         """Learned EEC1 scale error s (claimed − true = offset + s · claimed), taken out of the
-        engine torque: learned while an AMT synchronises (``FREE_*``)."""
+        engine torque: learned while an AMT synchronises and, where stays come at different
+        torques, in backlash mode (``FREE_*``, ``STAY_*``)."""
         return self._scale
 
     def set_torque_scale(self, scale: float) -> None:
@@ -898,16 +917,18 @@ class HybridObserver:
                     self._early_sgn = sgn
                     self._early_leave = self._leave_sign
                     self._early_x2 = x2
+                same_stop = self._leave_sign == sgn
                 self._leave_sign = 0.0
                 self._contact_run = 0
                 n = self._bias_n
                 if (n and not self._bias_void
                         and -BIAS_STAY_MAX_NM < self._bias_sum / n < BIAS_STAY_MAX_NM):
-                    w = n * self.table.period_s / g.bias_time_s
-                    old = self._beta
-                    self.set_torque_offset(old + (w if w < 1.0 else 1.0) * self._bias_sum / n)
-                    u += old - self._beta  # this tick's input too (the prediction below)
+                    self._stay_update(g, n,
+                                      same_stop and self._stay_depth < STAY_SHALLOW * alpha)
+                    claimed = inp.engine_torque_nm  # this tick's input too (the prediction)
+                    u = claimed - self._scale * claimed - self._beta
                 self._bias_sum = 0.0
+                self._bias_u = 0.0
                 self._bias_n = 0
                 self._bias_last.clear()
                 self._bias_void = False
@@ -919,6 +940,9 @@ class HybridObserver:
             if self.mode == _CONTACT:
                 self._leave_sign = 1.0 if x3 > 0.0 else -1.0
                 self._new_stay()
+            depth = alpha - self._leave_sign * x3
+            if depth > self._stay_depth:
+                self._stay_depth = depth
             if self._learn_win:
                 # back into the backlash before the window ended: the contact was declared
                 # early (a larger backlash); what the filter took out so far says how much
@@ -984,9 +1008,11 @@ class HybridObserver:
                 err = -g.bias_gain * r0
                 if tr >= g.bias_wait:
                     last = self._bias_last
-                    last.append(err)
+                    last.append((err, inp.engine_torque_nm))
                     if len(last) > BIAS_END_TICKS:
-                        self._bias_sum += last.popleft()
+                        e_old, u_old = last.popleft()
+                        self._bias_sum += e_old
+                        self._bias_u += u_old
                         self._bias_n += 1
                 if -self._stuck_du < u - self._u_prev < self._stuck_du:
                     # clipped: one tick's glitch within the divergence bound does not decide
@@ -1219,6 +1245,7 @@ class HybridObserver:
         self._learn_win = 0
         self._early_win = 0
         self._bias_sum = 0.0
+        self._bias_u = 0.0
         self._bias_n = 0
         self._bias_last.clear()
         self._bias_void = False
@@ -1278,6 +1305,7 @@ class HybridObserver:
         self._imp_sum = 0.0
         self._imp_n = 0
         self._imp_run = 0
+        self._stay_depth = 0.0  # how far the model went from the stop it left (rad)
 
     def _on_stop(self, g: _GearCoeffs, engine_nm: float, x0: float, x1: float,
                  ) -> tuple[float, float]:
@@ -1402,13 +1430,32 @@ class HybridObserver:
             self._free_update(c.error_nm, c.torque_nm, c.inertia_nm,
                               root_n * math.hypot(FREE_R_NM, FREE_JITTER * c.inertia_nm))
 
+    def _stay_update(self, g: _GearCoeffs, n: int, shallow: bool = False) -> None:
+        """A backlash stay of ``n`` counted ticks ended at a stop (``shallow``: the one it left,
+        hardly leaving it): its mean error, taken against the β and s it ran with, into the
+        (β, s, δ) filter (``STAY_*``)."""
+        u = self._bias_u / n
+        r_nm = math.hypot(STAY_R_NM, STAY_R_TICKS_NM / n)
+        if not g.learn_resolved:
+            r_nm *= STAY_UNRESOLVED_FACTOR
+        if shallow:
+            r_nm *= STAY_SHALLOW_FACTOR
+        # the stay's errors are of the engine torque with β and s u taken out
+        self._free_update(self._bias_sum / n + self._beta + self._scale * u, u, 0.0, r_nm)
+
     def _free_update(self, error: float, u: float, a: float, r_nm: float) -> None:
         """One measurement of claimed − true = β + s u + δ J ω̇ into the (β, s, δ) filter."""
         pbb, pbs, pbd, pss, psd, pdd = self._fe_p
         ph0 = pbb + u * pbs + a * pbd  # P hᵀ, h = [1, u, J ω̇]
         ph1 = pbs + u * pss + a * psd
         ph2 = pbd + u * psd + a * pdd
-        sv = ph0 + u * ph1 + a * ph2 + r_nm * r_nm
+        known = ph0 + u * ph1 + a * ph2  # h P hᵀ: how well the error here is known
+        floor = FREE_P_BIAS_MIN_NM * FREE_P_BIAS_MIN_NM
+        if known < floor:  # as a random walk of β would have it (P stays positive)
+            pbb += floor - known
+            ph0 += floor - known
+            known = floor
+        sv = known + r_nm * r_nm
         innovation = error - (self._beta + self._scale * u + self._fe_dj * a)
         k0, k1, k2 = ph0 / sv, ph1 / sv, ph2 / sv
         self.set_torque_offset(self._beta + k0 * innovation)
