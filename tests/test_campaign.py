@@ -296,3 +296,63 @@ def test_the_floor_benchmark_on_a_folder_that_is_no_campaign_says_so_and_exits_2
     assert floor.main([str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(tmp_path) in err[0] and "not a campaign directory" in err[0]
+
+
+def _errors_case(monkeypatch):
+    """A 6 s drive in gear 1 (i = 40) whose truth is in its backlash for 0.1 s at 3 s and whose
+    model leaves its gap 50 ms after the truth; EEC1 claims 50 N m too much, which the model
+    takes out from 3.2 s on. Its estimate is off by i times what it has left, plus 10 N m."""
+    errors = _benchmark_script("campaign_errors", monkeypatch)
+    te = np.round(np.arange(0.0, 6.0, 0.01), 4)
+    truth = {"t_s": te, "shaft_torque_nm": np.full(te.shape, 12000.0),
+             "in_backlash": ((te >= 3.0) & (te < 3.1)).astype(float),
+             "driveline_engaged": np.ones(te.shape), "gear": np.ones(te.shape)}
+    beta = np.where(te >= 3.2, 50.0, 0.0)
+    est = {"t_s": te, "valid": np.ones(te.shape), "road_slope_rad": np.zeros(te.shape),
+           "mode": np.where((te >= 3.0) & (te < 3.15), 1.0, 0.0),
+           "shaft_torque_nm": 12000.0 + 40.0 * (50.0 - beta) + 10.0,
+           "torque_offset_nm_est": beta, "torque_scale_est": np.zeros(te.shape)}
+    claimed = np.full(te.shape, 550.0)  # 500 N m true
+    return errors, te, est, truth, claimed
+
+
+def test_the_error_benchmark_splits_a_case_by_what_truth_and_model_were_doing(monkeypatch):
+    errors, te, est, truth, claimed = _errors_case(monkeypatch)
+    masks = errors.tick_classes(te, est["mode"] == 1, truth)
+    assert masks["before_reveal"].sum() == 300  # 0-3 s
+    assert masks["both_gap"].sum() == 10 and masks["model_gap_truth_contact"].sum() == 5
+    # 3.15-3.38 s: within 0.3 s of the truth's last tick in its gap (3.09 s)
+    assert masks["after_recontact"].sum() == 24
+    assert masks["model_contact_truth_gap"].sum() == 0
+    assert sum(m.sum() for m in masks.values()) == len(te)
+    ratios = np.array([math.nan, 40.0])
+    out = errors.case_errors(te, est, truth, claimed, ratios, bias_nm=50.0, scale=0.0)
+    norm = 1e4 / (400 * 12000.0 ** 2)  # 400 valid ticks from 2 s on
+    assert out["before_reveal_eec1"] == pytest.approx(100 * 2000.0 ** 2 * norm)
+    assert out["before_reveal"] == pytest.approx(100 * 2010.0 ** 2 * norm)
+    # 3.2 s on the model knows the error: only the 10 N m are left
+    assert out["after_steady_eec1"] == 0.0
+    # knowing it in contact leaves the 10 N m there and the crossing's 15 ticks out of it
+    assert out["without_eec1"] == pytest.approx(
+        out["model_gap_truth_contact"] + out["both_gap"] + 385 * 10.0 ** 2 * norm)
+    assert out["eps_left_x_eps"] == 0.0  # nothing left after 3.4 s
+
+
+def test_the_error_benchmark_sums_its_cases_and_counts_the_failed(monkeypatch):
+    errors, te, est, truth, claimed = _errors_case(monkeypatch)
+    ratios = np.array([math.nan, 40.0])
+    one = errors.case_errors(te, est, truth, claimed, ratios, bias_nm=50.0, scale=0.0)
+    out = errors.summary([one, one, {"case": "x", "n_ticks": 0, "error": "boom"}])
+    assert out["n"] == 2 and out["failed"] == 1
+    assert sum(out[c]["share"] for c in errors.CLASSES) == pytest.approx(1.0)
+    # 2010 N m off on 100 ticks before 3 s and on 20 of the crossing, 10 N m after 3.2 s
+    assert out["before_reveal"]["share"] == pytest.approx(100 / 120, rel=1e-3)
+    assert out["before_reveal"]["without"]["p50"] < out["hybrid_rms_pct"]["p50"]
+
+
+def test_the_error_benchmark_on_a_folder_that_is_no_campaign_says_so_and_exits_2(
+        tmp_path, monkeypatch, capsys):
+    errors = _benchmark_script("campaign_errors", monkeypatch)
+    assert errors.main([str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(tmp_path) in err[0] and "not a campaign directory" in err[0]
