@@ -356,3 +356,19 @@ def test_the_error_benchmark_on_a_folder_that_is_no_campaign_says_so_and_exits_2
     assert errors.main([str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(tmp_path) in err[0] and "not a campaign directory" in err[0]
+
+
+def test_the_error_benchmarks_classes_add_up_to_the_campaigns_own_rms(monkeypatch):
+    """benchmarks/campaign_errors.py on a real scenario (a dwell in gear 6, EBC2, an EEC1 bias):
+    its classes sum to the squared RMS the campaign's own ``evaluate`` gives the hybrid, and
+    in contact before the truth first leaves it the EEC1 error is most of the error."""
+    from driveline_rt.analysis.campaign import _evaluate_case
+
+    errors = _benchmark_script("campaign_errors", monkeypatch)
+    path = Path(__file__).parent / "files" / "offset_ebc2_gear6.toml"
+    out = errors.case_run(str(path))
+    hybrid = next(r for r in _evaluate_case(path) if r["estimator"] == "hybrid")
+    assert out["total"] == pytest.approx(hybrid["torque_rms_pct_of_peak"] ** 2, rel=1e-9)
+    assert sum(out[c] for c in errors.CLASSES) == pytest.approx(out["total"], rel=1e-9)
+    assert out["before_reveal_eec1"] > 0.5 * out["before_reveal"] > 0.0
+    assert out["without_eec1"] < out["total"]
