@@ -38,19 +38,14 @@ sys.path.insert(0, str(ROOT))
 from campaign_budget import campaign_args  # noqa: E402
 
 from driveline_rt.analysis.executor import open_client, run_tasks  # noqa: E402
-from driveline_rt.offline.evaluate import SKIP_S  # noqa: E402
+from driveline_rt.offline.evaluate import SKIP_S, truth_at  # noqa: E402
+from driveline_rt.offline.replay import EST_HEADER  # noqa: E402
+from driveline_rt.signals import Mode  # noqa: E402
 
 #: The truth's first ticks back in contact whose error is the re-contact's (s)
 RECONTACT_S = 0.3
 CLASSES = ("before_reveal", "after_recontact", "after_steady", "model_gap_truth_contact",
            "model_contact_truth_gap", "both_gap")
-_BACKLASH = 1  # the published mode of a model in its gap (onboard.observer)
-
-
-def _previous(tt: np.ndarray, flag: np.ndarray, te: np.ndarray) -> np.ndarray:
-    """The truth's ``flag`` at each estimate time (its last sample at or before)."""
-    k = np.clip(np.searchsorted(tt, te, side="right") - 1, 0, len(tt) - 1)
-    return flag[k]
 
 
 def tick_classes(te: np.ndarray, model_gap: np.ndarray, truth: dict[str, np.ndarray]
@@ -61,8 +56,8 @@ def tick_classes(te: np.ndarray, model_gap: np.ndarray, truth: dict[str, np.ndar
     shown = np.flatnonzero(free & (tt > 0.0))
     t_reveal = tt[shown[0]] if len(shown) else math.inf
     last_free = np.maximum.accumulate(np.where(free, tt, -math.inf))
-    since = te - _previous(tt, last_free, te)
-    truth_gap = _previous(tt, free, te)
+    since = te - truth_at(te, tt, last_free)
+    truth_gap = truth_at(te, tt, free)
     both = ~model_gap & ~truth_gap
     after = te >= t_reveal
     return {"before_reveal": both & ~after,
@@ -88,9 +83,9 @@ def case_errors(te: np.ndarray, est: dict[str, np.ndarray], truth: dict[str, np.
     err = np.where(sel, est["shaft_torque_nm"] - np.interp(te, tt, truth["shaft_torque_nm"]), 0.0)
     true_nm = (claimed_nm - bias_nm) / (1.0 + scale)
     left = claimed_nm * (1.0 - est["torque_scale_est"]) - est["torque_offset_nm_est"] - true_nm
-    gear = _previous(tt, truth["gear"].astype(int), te).clip(0, len(ratios) - 1)
+    gear = truth_at(te, tt, truth["gear"].astype(int)).clip(0, len(ratios) - 1)
     eec1 = np.nan_to_num(ratios[gear] * left)
-    masks = tick_classes(te, est["mode"] == _BACKLASH, truth)
+    masks = tick_classes(te, est["mode"] == Mode.BACKLASH, truth)
     norm = 1e4 / (n * peak * peak)
     out: dict[str, float] = {"n_ticks": n, "total": float(np.sum(err ** 2)) * norm}
     contact = np.zeros_like(sel)
@@ -110,29 +105,23 @@ def case_errors(te: np.ndarray, est: dict[str, np.ndarray], truth: dict[str, np.
 
 def case_run(path: str) -> dict:
     """One campaign scenario simulated, replayed by the hybrid and its error split (a task)."""
-    from driveline_rt.analysis.campaign import (
-        SERVICE_CONFIGS,
-        _estimate_columns,
-        _runtime,
-        _truth_columns,
-    )
+    from driveline_rt.analysis.campaign import _estimate_columns, simulated_case
+    from driveline_rt.offline.plant.scenario import load_scenario
     from driveline_rt.offline.replay import replay_frames
-    from driveline_rt.offline.simulate import LOG_EPOCH_S, simulate_scenario
 
-    sc, trace, frames = simulate_scenario(Path(path))
-    log = [f._replace(t_s=LOG_EPOCH_S + f.t_s) for f in frames]
-    s, p = sc.scenario.sensors, sc.params
-    period_s, rt = _runtime(SERVICE_CONFIGS[s.wheel_speed_source])
+    truth, log, period_s, rt = simulated_case(Path(path))
+    ls = load_scenario(Path(path))  # the truth's EEC1 error and ratios (no second simulation)
+    s, p = ls.scenario.sensors, ls.params
     pl = rt.pipeline("hybrid")
     claimed: list[float] = []
     res = replay_frames(log, pl, period_s,
                         on_tick=lambda _t, _out: claimed.append(pl.inputs.engine_torque_nm))
     est = _estimate_columns(res.rows)
     cols = list(zip(*res.rows, strict=True))
-    est["torque_offset_nm_est"] = np.asarray(cols[12], dtype=float)
-    est["torque_scale_est"] = np.asarray(cols[13], dtype=float)
+    for name in ("torque_offset_nm_est", "torque_scale_est"):
+        est[name] = np.asarray(cols[EST_HEADER.index(name)], dtype=float)
     ratios = np.array([math.nan] + [p.total_ratio(k) for k in range(1, p.n_gears + 1)])
-    out = case_errors(est["t_s"], est, _truth_columns(trace), np.asarray(claimed), ratios,
+    out = case_errors(est["t_s"], est, truth, np.asarray(claimed), ratios,
                       s.torque_bias_pct / 100.0 * p.engine.reference_torque_nm,
                       s.torque_scale_pct / 100.0)
     return {"case": Path(path).stem, **out}

@@ -290,10 +290,11 @@ def test_the_floor_benchmark_sums_a_campaign_and_names_its_worst_cases_floors(mo
     assert len(out["worst_cases"]) == floor.N_WORST
 
 
-def test_the_floor_benchmark_on_a_folder_that_is_no_campaign_says_so_and_exits_2(
-        tmp_path, monkeypatch, capsys):
-    floor = _benchmark_script("campaign_floor", monkeypatch)
-    assert floor.main([str(tmp_path)]) == 2
+@pytest.mark.parametrize("script", ["campaign_floor", "campaign_errors"])
+def test_a_campaign_benchmark_on_a_folder_that_is_no_campaign_says_so_and_exits_2(
+        script, tmp_path, monkeypatch, capsys):
+    bench = _benchmark_script(script, monkeypatch)
+    assert bench.main([str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(tmp_path) in err[0] and "not a campaign directory" in err[0]
 
@@ -348,14 +349,6 @@ def test_the_error_benchmark_sums_its_cases_and_counts_the_failed(monkeypatch):
     # 2010 N m off on 100 ticks before 3 s and on 20 of the crossing, 10 N m after 3.2 s
     assert out["before_reveal"]["share"] == pytest.approx(100 / 120, rel=1e-3)
     assert out["before_reveal"]["without"]["p50"] < out["hybrid_rms_pct"]["p50"]
-
-
-def test_the_error_benchmark_on_a_folder_that_is_no_campaign_says_so_and_exits_2(
-        tmp_path, monkeypatch, capsys):
-    errors = _benchmark_script("campaign_errors", monkeypatch)
-    assert errors.main([str(tmp_path)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and str(tmp_path) in err[0] and "not a campaign directory" in err[0]
 
 
 def test_the_error_benchmarks_classes_add_up_to_the_campaigns_own_rms(monkeypatch):
