@@ -19,6 +19,7 @@ import argparse
 import csv
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import tomli_w
@@ -77,14 +78,18 @@ def read_results(path: Path) -> list[dict]:
     return rows
 
 
-def campaign_args(argv: list[str] | None, description: str):
+def campaign_args(argv: list[str] | None, description: str,
+                  more: Callable[[argparse.ArgumentParser], None] | None = None):
     """``(args, cases, rows)`` of a campaign directory given on the command line: its
     scenarios as ``(path, TOML data, vehicle)`` (``read_case``) and its results' rows; or
-    ``None`` after one line on stderr when it is not one or a scenario is unreadable (exit 2)."""
+    ``None`` after one line on stderr when it is not one or a scenario is unreadable (exit 2).
+    ``more`` adds a benchmark's own options."""
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("campaign", type=Path, help="an --out directory of driveline-rt campaign")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--json", action="store_true")
+    if more is not None:
+        more(ap)
     args = ap.parse_args(argv)
     scenarios = sorted((args.campaign / "scenarios").glob("*.toml"))
     results = args.campaign / "results.csv"

@@ -12,12 +12,18 @@ case itself starts from that. Nothing the case's own drive shows is learned befo
 linear and static estimators learn nothing, so their rows are the campaign's. Prints the
 ``summarise`` figures, cold (the campaign's) and warm, as JSON (``--json``) or a table.
 
+``--rounds R`` drives the earlier drives R times over before the case (R · N_PREVIOUS drives,
+each simulated once): a truck in service drives its routes again and again, and what it learns
+must settle, not wander, the longer it drives.
+
     driveline-rt campaign --n 200 --seed 2026 --out /tmp/c200 --duration 12
     python benchmarks/campaign_warm.py /tmp/c200            # writes /tmp/c200/warm/*
+    python benchmarks/campaign_warm.py /tmp/c200 --rounds 4 # after 12 earlier drives
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -59,32 +65,47 @@ def earlier_drives(doc: dict, index: int, nominal) -> list[dict]:
     return out
 
 
-def _hybrid_run(path: Path, learned: dict | None):
-    """The hybrid's replay rows of one scenario started from ``learned``, the truth, and what
-    it learned by the end."""
+def _hybrid_run(simulated: tuple, learned: dict | None) -> tuple[list, dict]:
+    """The hybrid's replay rows of one ``simulated_case`` started from ``learned``, and what it
+    learned by the end."""
     from driveline_rt.offline.replay import replay_frames
 
-    truth, log, period_s, rt = simulated_case(path)
+    _, log, period_s, rt = simulated
     pl = rt.pipeline("hybrid")
     if learned is not None:
         pl.observer.restore(learned)
     res = replay_frames(log, pl, period_s)
-    return res.rows, truth, pl.observer.learned()
+    return res.rows, pl.observer.learned()
 
 
-def warm_case(item: tuple[str, list[str]]) -> dict:
-    """The hybrid row of one case after its truck's earlier drives (a dask task)."""
-    case, earlier = item
+def warm_case(item: tuple[str, list[str], int]) -> dict:
+    """The hybrid row of one case after its truck's earlier drives, driven ``rounds`` times
+    over (a dask task)."""
+    case, earlier, rounds = item
+    drives = [simulated_case(Path(p)) for p in earlier]
     learned = None
-    for p in earlier:
-        _, _, learned = _hybrid_run(Path(p), learned)
-    rows, truth, _ = _hybrid_run(Path(case), learned)
+    for _ in range(rounds):
+        for drive in drives:
+            _, learned = _hybrid_run(drive, learned)
+    simulated = simulated_case(Path(case))
+    rows, _ = _hybrid_run(simulated, learned)
+    truth = simulated[0]
     return dict(_case_facts(Path(case)), estimator="hybrid", error="",
                 **case_figures(rows, truth))
 
 
+def _rounds_option(ap: argparse.ArgumentParser) -> None:
+    def at_least_one(text: str) -> int:
+        if not text.isdigit() or int(text) < 1:
+            raise argparse.ArgumentTypeError(f"must be a whole number ≥ 1, not {text!r}")
+        return int(text)
+
+    ap.add_argument("--rounds", type=at_least_one, default=1,
+                    help="drive the earlier drives this many times over (default 1)")
+
+
 def main(argv: list[str] | None = None) -> int:
-    parsed = campaign_args(argv, __doc__.split("\n\n")[0])
+    parsed = campaign_args(argv, __doc__.split("\n\n")[0], _rounds_option)
     if parsed is None:
         return 2
     args, cases, base = parsed
@@ -98,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             q = d / f"{p.stem}_{j + 1}.toml"
             q.write_text(tomli_w.dumps(prev), encoding="utf-8")
             paths.append(str(q.resolve()))
-        items.append((str(p.resolve()), paths))
+        items.append((str(p.resolve()), paths, args.rounds))
     with open_client(None, args.workers) as client:
         warm = run_tasks(client, warm_case, items)
     # the cases' rows are named by the scenario as the campaign ran it

@@ -241,6 +241,33 @@ def test_the_warm_benchmarks_earlier_drives_are_the_same_truck_on_other_drives(m
     assert len({json.dumps(p["engine_torque_nm"]) for p in earlier}) == len(earlier)
 
 
+def test_the_warm_benchmark_drives_the_earlier_drives_again_each_simulated_once(
+        tmp_path, monkeypatch, nominal):
+    """``--rounds R``: the earlier drives R times over before the case, the learned values
+    handed on each time, as a truck in service drives its routes again; each drive is
+    simulated once."""
+    warm = _benchmark_script("campaign_warm", monkeypatch)
+    case = draw_scenario(2026, 3, nominal, 4.0)
+    paths = []
+    for j, doc in enumerate([case, *warm.earlier_drives(case, 3, nominal)[:2]]):
+        q = tmp_path / f"d{j}.toml"
+        q.write_text(tomli_w.dumps(doc), encoding="utf-8")
+        paths.append(str(q))
+    simulated, restored = [], []
+    real_sim, real_run = warm.simulated_case, warm._hybrid_run
+    monkeypatch.setattr(warm, "simulated_case", lambda p: simulated.append(p) or real_sim(p))
+    monkeypatch.setattr(warm, "_hybrid_run",
+                        lambda sim, learned: restored.append(learned) or real_run(sim, learned))
+    row = warm.warm_case((paths[0], paths[1:], 3))
+    assert len(simulated) == 3
+    assert len(restored) == 7 and restored[0] is None and all(restored[1:])
+    assert row["estimator"] == "hybrid" and row["error"] == ""
+    assert 0.0 < row["torque_rms_pct_of_peak"] < 100.0
+    with pytest.raises(SystemExit) as stop:
+        warm.main([str(tmp_path), "--rounds", "0"])
+    assert stop.value.code == 2
+
+
 def test_the_eec1_floor_is_the_errors_ratio_times_until_the_truth_first_shows_it(monkeypatch):
     """benchmarks/campaign_floor.py: before the truth's first backlash or declutched tick the
     floor estimator is off by i (bias + scale · true torque); from then on by nothing; where

@@ -76,8 +76,11 @@ def test_a_restarted_pipeline_starts_from_what_the_last_one_learned(tmp_path):
     second = rt.pipeline()
     assert second.observer.learned()["ratio_error_est"] == 0.0
     assert second.restore_learned(path, vehicle_hash)
-    assert second.observer.learned() == {
-        **LEARNED, "ratio_error_by_gear": by_gear}
+    learned = second.observer.learned()
+    # how sure the offset filter was (here its prior: nothing was learned on the road)
+    assert learned.pop("torque_filter_cov") == pytest.approx(first.observer.learned()
+                                                            ["torque_filter_cov"])
+    assert learned == {**LEARNED, "ratio_error_by_gear": by_gear, "inertia_error_est": 0.0}
     # the vehicle file changed: the learned values are not this one's
     third = rt.pipeline()
     assert not third.restore_learned(path, "another vehicle file")

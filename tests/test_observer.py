@@ -449,7 +449,10 @@ def test_learned_values_restore_within_their_bounds():
                              "ratio_error_est": pytest.approx(0.004),
                              "ratio_error_by_gear": [None] * TABLE.n_gears,
                              "torque_offset_nm_est": pytest.approx(-35.0),
-                             "torque_scale_est": pytest.approx(0.02)}
+                             "torque_scale_est": pytest.approx(0.02),
+                             # an older state file: nothing kept of how sure the filter was
+                             "inertia_error_est": 0.0,
+                             "torque_filter_cov": list(HybridObserver(TABLE)._fe_p)}
     g = TABLE.gear(8).two_mass
     assert obs._gears[7].alpha == pytest.approx(g.alpha - bl + 0.5 * bl)
     # per gear: a gear's own value comes back when it is engaged again, bounded too
@@ -712,6 +715,75 @@ def test_the_offset_filter_still_learns_after_a_long_drive(monkeypatch):
     assert moved_by_a_change_after(3000) > 0.15 * 60.0
     monkeypatch.setattr(observer_mod, "FREE_P_BIAS_MIN_NM", 0.0)
     assert moved_by_a_change_after(3000) < 0.02 * 60.0
+
+
+def test_a_restart_keeps_how_sure_the_offset_filter_was_with_a_little_more_doubt():
+    """A drive's rows leave the (β, s, δ) filter surer than its prior; the state file keeps
+    that, and the next drive starts from it plus ``RESTART_Q_*``, never above the prior. A
+    restart that forgot it gave every drive's rows a prior's weight: the learned values never
+    settled, and a truck got worse the longer it drove (accuracy.md, "Session 21")."""
+    first = HybridObserver(TABLE)
+    for _ in range(40):  # an upshift's neutral, a stay, a rev-up: all three states told apart
+        for u, a in ((0.0, -500.0), (600.0, 0.0), (1200.0, 300.0)):
+            first._free_update(40.0 + 0.02 * u + 0.05 * a, u, a, 20.0)
+    kept = first.learned()
+    assert kept["inertia_error_est"] == pytest.approx(0.05, abs=0.01)
+    prior = HybridObserver(TABLE)._fe_p
+    second = HybridObserver(TABLE)
+    second.restore(kept)
+    p, k = second._fe_p, kept["torque_filter_cov"]
+    assert p[0] == pytest.approx(k[0] + observer_mod.RESTART_Q_BIAS_NM ** 2)
+    assert p[3] == pytest.approx(k[3] + observer_mod.RESTART_Q_SCALE ** 2)
+    assert p[5] == pytest.approx(k[5] + observer_mod.RESTART_Q_INERTIA ** 2)
+    assert p[5] < 0.1 * prior[5]
+    assert second.learned()["inertia_error_est"] == kept["inertia_error_est"]
+    # the next drive's neutral disagrees by 60 N m: the filter that kept how sure it was of
+    # the engine's inertia reads it as the offset having moved; one an older state file (no
+    # covariance) handed on puts most of it into the inertia, which contact never uses
+    older = HybridObserver(TABLE)
+    older.restore({k: v for k, v in kept.items() if k != "torque_filter_cov"})
+    moved = []
+    for obs in (second, older):
+        b0, s0, d0 = obs.torque_offset_nm_est, obs.torque_scale_est, obs._fe_dj
+        obs._free_update(b0 + 600.0 * s0 - 500.0 * d0 + 60.0, 600.0, -500.0, 20.0)
+        moved.append((obs.torque_offset_nm_est - b0, obs._fe_dj - d0))
+    (b_kept, d_kept), (b_older, d_older) = moved
+    assert abs(d_kept) < 0.25 * abs(d_older)
+    assert b_kept > b_older > 0.0
+
+
+@pytest.mark.parametrize("cov", [
+    [1.0, 0.0, 0.0, 1e-4],  # not six numbers
+    [100.0, 0.0, 0.0, float("nan"), 0.0, 1e-3],
+    [-4000.0, 0.0, 0.0, -1.0, 0.0, -1.0],  # no covariance, even with the restart's doubt
+    [100.0, 1e6, 0.0, 1e-4, 0.0, 1e-3],  # |ρ| far beyond 1
+    "not a list",
+])
+def test_a_kept_covariance_that_is_none_starts_the_filter_from_its_prior(cov):
+    obs = HybridObserver(TABLE)
+    obs.restore({"torque_offset_nm_est": 20.0, "torque_filter_cov": cov,
+                 "inertia_error_est": 0.05})
+    assert obs._fe_p == HybridObserver(TABLE)._fe_p
+    assert obs.torque_offset_nm_est == 20.0
+    assert obs.learned()["inertia_error_est"] == 0.0
+
+
+def test_a_restart_bounds_the_kept_inertia_error_and_the_doubt_by_the_prior():
+    obs = HybridObserver(TABLE)
+    prior = list(obs._fe_p)
+    # a kept covariance already at the prior: the restart's doubt does not take it beyond,
+    # and a correlation in it survives the bounding (D P D)
+    rho = 0.5
+    kept = [prior[0], rho * math.sqrt(prior[0] * prior[3]), 0.0, prior[3], 0.0, prior[5]]
+    obs.restore({"torque_filter_cov": kept, "inertia_error_est": 7.0})
+    p = obs._fe_p
+    assert p[0] == pytest.approx(prior[0]) and p[3] == pytest.approx(prior[3])
+    assert p[5] == pytest.approx(prior[5])
+    assert p[1] / math.sqrt(p[0] * p[3]) == pytest.approx(
+        rho * math.sqrt(prior[0] * prior[3])
+        / math.sqrt((prior[0] + observer_mod.RESTART_Q_BIAS_NM ** 2)
+                    * (prior[3] + observer_mod.RESTART_Q_SCALE ** 2)))
+    assert obs.learned()["inertia_error_est"] == observer_mod.INERTIA_ERROR_MAX
 
 
 def _free_engine_run(obs: HybridObserver, offset_nm: float, scale: float = 0.0,
@@ -1188,9 +1260,9 @@ def test_a_gap_widened_after_a_shift_is_not_what_a_restart_keeps(monkeypatch):
     gap): its place in the gap is a guess, so when the early-contact check puts it back into
     the gap, the angle it travelled measures no gap. The model's own gap for the drive widens
     as before, the backlash estimate a restart keeps and DRV_EST3 publishes does not
-    (``EARLY_KEEP_RATE``). An earlier drive of seed 2026 case 193 (campaign_warm: downshifts
-    7 → 6 → 5, truth backlash 0.037 rad, the file's 0.035): both firings came in such a stay;
-    the model's gap went to 0.089 and, before this, so did the kept estimate, 2.4x the truth,
+    (only the windows after a re-contact teach it). An earlier drive of seed 2026 case 193
+    (campaign_warm: downshifts 7 → 6 → 5, truth backlash 0.037 rad, the file's 0.035): the
+    model's gap went to 0.089 and, before 0ec37e5, so did the kept estimate, 2.4x the truth,
     which the case after it then started from."""
     from simcache import simulate_cached
 
@@ -1208,14 +1280,16 @@ def test_a_gap_widened_after_a_shift_is_not_what_a_restart_keeps(monkeypatch):
     back = observer_mod.HybridObserver._back_into_gap
 
     def spy(self, *args):
-        firings.append(self._init_stay)
-        return back(self, *args)
+        firings.append(self._bl_kept)
+        out = back(self, *args)
+        assert self._bl_kept == firings[-1]  # a firing never moves what a restart keeps
+        return out
 
     monkeypatch.setattr(observer_mod.HybridObserver, "_back_into_gap", spy)
     replay_frames(log, pipe, cfg.config.loop.period_s)
     ob = pipe.observer
     truth = sc.params.backlash.half_rad
-    assert firings and all(firings)  # every firing after a re-initialisation
+    assert firings
     assert ob._bl > 1.5 * truth  # the model's gap for this drive did widen
     assert ob.backlash_half_rad_est == pytest.approx(ob.learned()["backlash_half_rad_est"])
     assert ob.backlash_half_rad_est < 1.1 * truth

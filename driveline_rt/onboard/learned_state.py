@@ -1,7 +1,8 @@
 """The observer's learned values across restarts: one small JSON state file, written atomically.
 
-The file holds what ``HybridObserver.learned()`` returns (the backlash half-size and the
-speed-ratio error) and the hash of the vehicle file they were learned with; a file made for
+The file holds what ``HybridObserver.learned()`` returns (the backlash half-size, the
+speed-ratio errors, EEC1's offset and scale, the engine inertia's error and how sure the filter
+of those last three was) and the hash of the vehicle file they were learned with; a file made for
 another vehicle file is ignored, so a changed vehicle file starts from its own values. The
 state is ours, not the user's configuration: a missing, unreadable or malformed file is logged
 and the observer starts from the vehicle file, never a reason to refuse to run.

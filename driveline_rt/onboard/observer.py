@@ -214,13 +214,6 @@ EARLY_MIN_STAY_TICKS = 10
 #: of the gap after a shift); at most this many times in one stay (a model that misfits the
 #: contact itself would go on)
 EARLY_MAX_PER_STAY = 2
-#: What a firing teaches the backlash estimate a restart keeps and DRV_EST3 publishes (the
-#: wear indicator; the model's own gap is widened as above): half the way to the relative
-#: angle travelled, with no margin, and nothing in the first stay after a (re-)initialisation,
-#: where the model's place in the gap was a guess (on a stop, or the twin's middle), so the
-#: angle it travelled measures no gap. With the margin and the whole way, three earlier 12 s
-#: drives of the same truck left a median 1.45x its true backlash (seed 2026, campaign_warm).
-EARLY_KEEP_RATE = 0.5
 #: After a decoupled phase, run beside the model on its stop one in the middle of the gap, with
 #: no twist, for the settling time (outputs are invalid then), and keep the one with the smaller
 #: sum of squared engine-speed innovations. Starting on the stop, a truth with a wide gap still
@@ -301,6 +294,21 @@ FREE_P_INERTIA = 0.1
 FREE_P_INERTIA_CALIBRATED = 0.02
 #: The scale estimate stays within this.
 SCALE_MAX = 0.05
+#: A restart keeps the (β, s, δ) filter's covariance with its values, plus this much more
+#: doubt, 1 σ each: a restart that forgot it started each drive from the prior around the
+#: kept values, so every drive's few rows moved them with a prior's weight and they never
+#: settled. Seed 2026's warm cases (benchmarks/campaign_warm.py; accuracy.md, "Session 21")
+#: after 3 and after 12 earlier drives, p50 / p90 / p95 / max: forgetting it 2.18 / 3.85 /
+#: 5.15 / 8.9 and 2.36 / 4.29 / 5.38 / 27.7; keeping it with 20 N m, 0.5 %, 1 % more 2.10 /
+#: 3.79 / 4.92 / 17.4 and 2.22 / 3.92 / 4.98 / 26.8 (the earlier drives' confident offset
+#: kept a gear-1 truck wrong); with these (and no firing moving the kept backlash) 2.08 /
+#: 3.76 / 5.14 / 9.3 and 2.25 / 4.01 / 5.11 / 7.1. Never above the prior.
+RESTART_Q_BIAS_NM = 50.0
+RESTART_Q_SCALE = 0.015
+RESTART_Q_INERTIA = 0.01
+#: The engine inertia's relative error a restart takes up stays within this (3 σ of the
+#: uncalibrated prior).
+INERTIA_ERROR_MAX = 3.0 * FREE_P_INERTIA
 
 
 class _Chunk(NamedTuple):
@@ -427,6 +435,27 @@ class _GearCoeffs:
         self.rim_rate = (1.0 - p.rim_share) / (p.k_drivel * period_s)
 
 
+def _restarted_cov(kept: object, prior: tuple[float, ...]) -> list[float] | None:
+    """The (β, s, δ) covariance a restart starts from: the kept one (upper triangle by rows,
+    as ``_fe_p``) plus the ``RESTART_Q_*`` doubt, each state's variance at most the prior's
+    (scaled as D P D, so it stays a covariance); None if ``kept`` is no such matrix."""
+    if not (isinstance(kept, list) and len(kept) == 6
+            and all(isinstance(v, (int, float)) and _isfinite(v) for v in kept)):
+        return None
+    bb, bs, bd, ss, sd, dd = (float(v) for v in kept)
+    bb += RESTART_Q_BIAS_NM ** 2
+    ss += RESTART_Q_SCALE ** 2
+    dd += RESTART_Q_INERTIA ** 2
+    # positive definite (Sylvester): the leading minors of [[bb bs bd] [bs ss sd] [bd sd dd]]
+    m2 = bb * ss - bs * bs
+    m3 = bb * (ss * dd - sd * sd) - bs * (bs * dd - sd * bd) + bd * (bs * sd - ss * bd)
+    if not (bb > 0.0 and m2 > 0.0 and m3 > 0.0):
+        return None
+    f = [min(1.0, math.sqrt(prior[i] / v)) for i, v in ((0, bb), (3, ss), (5, dd))]
+    return [bb * f[0] * f[0], bs * f[0] * f[1], bd * f[0] * f[2],
+            ss * f[1] * f[1], sd * f[1] * f[2], dd * f[2] * f[2]]
+
+
 def first_mode_hz(g: GearTable) -> float:
     """The gear's first driveline mode: the two-mass model's, both inertias on the wheel side."""
     p = g.two_mass
@@ -488,8 +517,8 @@ class HybridObserver:
                  "_early_run", "_early_sgn", "_early_stay", "_early_win", "_early_x2", "_eps",
                  "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_es_f", "_es_keep", "_es_ref2",
                  "_fe_b", "_fe_chunk_ticks", "_fe_chunks", "_fe_dj", "_fe_int", "_fe_j", "_fe_n",
-                 "_fe_on", "_fe_p", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears", "_imp_n",
-                 "_imp_run", "_imp_sum", "_init_stay", "_inv_ratio", "_last_torque", "_learn_sign",
+                 "_fe_on", "_fe_p", "_fe_p0", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears",
+                 "_imp_n", "_imp_run", "_imp_sum", "_inv_ratio", "_last_torque", "_learn_sign",
                  "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
                  "_r2", "_reengaging", "_res_prev", "_roll", "_scale", "_settle", "_slip_a",
                  "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_stay_depth",
@@ -605,7 +634,8 @@ class HybridObserver:
         # a calibrated J is known to its stderr (the table says), an uncalibrated one is not
         sd = table.engine_inertia_rel_sd
         sd = max(sd, FREE_P_INERTIA_CALIBRATED) if _isfinite(sd) else FREE_P_INERTIA
-        self._fe_p = [FREE_P_BIAS_NM ** 2, 0.0, 0.0, FREE_P_SCALE ** 2, 0.0, sd ** 2]
+        self._fe_p0 = (FREE_P_BIAS_NM ** 2, 0.0, 0.0, FREE_P_SCALE ** 2, 0.0, sd ** 2)
+        self._fe_p = list(self._fe_p0)
         self._fe_dj = 0.0  # δ, the engine inertia's relative error (learned, never applied)
         # the current backlash stay's offset errors and claimed torques, taken in when it
         # ends at a stop: a stay that never ends (the model in backlash mode, the truth in
@@ -661,7 +691,8 @@ class HybridObserver:
     @property
     def backlash_half_rad_est(self) -> float:
         """Learned lumped backlash half-size (rad, wheel side), without the clutch pre-stage:
-        what a restart keeps (the model's gap in this drive may be wider, EARLY_KEEP_RATE)."""
+        what a restart keeps (the model's gap in this drive may be wider: the early-contact
+        check widens it for the drive only)."""
         return self._bl_kept
 
     @property
@@ -699,7 +730,8 @@ class HybridObserver:
         by_gear = [None if s is None else s[0] for s in self._eps_saved]
         return {"backlash_half_rad_est": self._bl_kept, "ratio_error_est": self._eps,
                 "ratio_error_by_gear": by_gear, "torque_offset_nm_est": self._beta,
-                "torque_scale_est": self._scale}
+                "torque_scale_est": self._scale, "inertia_error_est": self._fe_dj,
+                "torque_filter_cov": list(self._fe_p)}
 
     def restore(self, learned: dict) -> None:
         """Start from values ``learned()`` returned (clamped to the bounds)."""
@@ -715,6 +747,12 @@ class HybridObserver:
         if self.hybrid:  # the linear baseline learns nothing
             self.set_torque_offset(float(learned.get("torque_offset_nm_est", 0.0)))
             self.set_torque_scale(float(learned.get("torque_scale_est", 0.0)))
+            cov = _restarted_cov(learned.get("torque_filter_cov"), self._fe_p0)
+            if cov is not None:  # else (an older state file) the prior around the kept values
+                self._fe_p[:] = cov
+                dj = learned.get("inertia_error_est", 0.0)
+                dj = float(dj) if isinstance(dj, (int, float)) and _isfinite(dj) else 0.0
+                self._fe_dj = min(max(dj, -INERTIA_ERROR_MAX), INERTIA_ERROR_MAX)
 
     def _select_ratio_gear(self, gear: int) -> None:
         """Keep the ratio error learned in the gear driven so far, take up ``gear``'s (or, for
@@ -754,7 +792,7 @@ class HybridObserver:
         """The window after a re-contact measured the truth's gap against the model's,
         ``_bl − ½·sign·sum``. The model's gap and the kept estimate each move
         ``backlash_learn_rate`` of the way there from their own values: the model's may be
-        wider for this drive (EARLY_KEEP_RATE), and pulling the kept one along to it took back
+        wider for this drive (``_back_into_gap``), and pulling the kept one along to it took back
         part of what that protects (seeds 2026 / 7 / 555 after three earlier drives, median
         |ln(kept / truth)| 0.25 / 0.22 / 0.20 that way, 0.21 / 0.18 / 0.18 this way)."""
         step = 0.5 * self._learn_sign * self._learn_sum
@@ -1250,7 +1288,6 @@ class HybridObserver:
         self._bias_last.clear()
         self._bias_void = False
         self._new_stay()
-        self._init_stay = True
 
     def _starting_slope(self, g: _GearCoeffs, u: float, we: float, ww: float) -> float:
         """The slope the wheel-side balance says at this moment, the driveline quasi-static
@@ -1297,7 +1334,6 @@ class HybridObserver:
         """A backlash stay begins: the stuck, impact and early-contact checks start from
         nothing."""
         self._early_n = 0
-        self._init_stay = False  # this stay began at a (re-)initialisation
         self._early_stay = 0  # backlash ticks of this stay (_bl_run runs on through a restart)
         # this stay's engine innovation as an engine torque error, low-passed (STUCK_TIME_S)
         self._stuck_f = 0.0
@@ -1330,8 +1366,11 @@ class HybridObserver:
                        ) -> tuple[float, float, float]:
         """The early-contact check fired: the relative angle the model travelled since its
         contact was the truth's gap, not twist. The model goes on in its gap from there (no
-        twist), the gap at least EARLY_MARGIN wider; the stay it left resumes, so the check
-        of a late model and the backlash window of the real contact still run."""
+        twist), the gap at least EARLY_MARGIN wider for this drive; the stay it left resumes,
+        so the check of a late model and the backlash window of the real contact still run.
+        The estimate a restart keeps learns from those windows only: a firing only ever
+        widens, and moving it by the angle travelled ratcheted it up drive by drive (seed 2026
+        case 171, truth 0.018 rad: 0.056 after 3 earlier drives, 0.10 after 12)."""
         travel = (x2 - self._early_x2) * self._early_sgn
         step = EARLY_STEP * self._bl_file
         travel = 0.0 if travel < 0.0 else step if travel > step else travel
@@ -1339,10 +1378,6 @@ class HybridObserver:
         half = abs(pos) * (1.0 + EARLY_MARGIN) - g.alpha_pre
         if half > self._bl:
             self._set_model_gap(half)
-        travelled = abs(pos) - g.alpha_pre
-        kept = self._bl_kept
-        if not self._init_stay and travelled > kept:
-            self._bl_kept = kept + EARLY_KEEP_RATE * (min(travelled, self._bl_max) - kept)
         alpha = g.alpha
         x3 = pos if -alpha < pos < alpha else (alpha if pos > 0.0 else -alpha)
         self._early_n += 1
