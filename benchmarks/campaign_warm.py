@@ -12,13 +12,14 @@ case itself starts from that. Nothing the case's own drive shows is learned befo
 linear and static estimators learn nothing, so their rows are the campaign's. Prints the
 ``summarise`` figures, cold (the campaign's) and warm, as JSON (``--json``) or a table.
 
-``--rounds R`` drives the earlier drives R times over before the case (R · N_PREVIOUS drives,
-each simulated once): a truck in service drives its routes again and again, and what it learns
-must settle, not wander, the longer it drives.
+``--rounds R`` drives the earlier drives R times over (each simulated once), and runs the case
+after each round: a truck in service drives its routes again and again, and what it learns
+must settle, not wander, the longer it drives. Round 1 is ``warm`` (``warm/results.csv``),
+round r ``warm_after_{r·N_PREVIOUS}`` (``warm/results_after_{r·N_PREVIOUS}.csv``).
 
     driveline-rt campaign --n 200 --seed 2026 --out /tmp/c200 --duration 12
     python benchmarks/campaign_warm.py /tmp/c200            # writes /tmp/c200/warm/*
-    python benchmarks/campaign_warm.py /tmp/c200 --rounds 4 # after 12 earlier drives
+    python benchmarks/campaign_warm.py /tmp/c200 --rounds 4 # also after 6, 9, 12 drives
 """
 
 from __future__ import annotations
@@ -78,20 +79,21 @@ def _hybrid_run(simulated: tuple, learned: dict | None) -> tuple[list, dict]:
     return res.rows, pl.observer.learned()
 
 
-def warm_case(item: tuple[str, list[str], int]) -> dict:
-    """The hybrid row of one case after its truck's earlier drives, driven ``rounds`` times
-    over (a dask task)."""
+def warm_case(item: tuple[str, list[str], int]) -> list[dict]:
+    """The hybrid rows of one case after each of ``rounds`` rounds of its truck's earlier
+    drives (a dask task)."""
     case, earlier, rounds = item
     drives = [simulated_case(Path(p)) for p in earlier]
-    learned = None
+    simulated = simulated_case(Path(case))
+    facts = _case_facts(Path(case))
+    learned, out = None, []
     for _ in range(rounds):
         for drive in drives:
             _, learned = _hybrid_run(drive, learned)
-    simulated = simulated_case(Path(case))
-    rows, _ = _hybrid_run(simulated, learned)
-    truth = simulated[0]
-    return dict(_case_facts(Path(case)), estimator="hybrid", error="",
-                **case_figures(rows, truth))
+        rows, _ = _hybrid_run(simulated, learned)  # what the round taught, not the case
+        out.append(dict(facts, estimator="hybrid", error="",
+                        **case_figures(rows, simulated[0])))
+    return out
 
 
 def _rounds_option(ap: argparse.ArgumentParser) -> None:
@@ -121,13 +123,19 @@ def main(argv: list[str] | None = None) -> int:
             paths.append(str(q.resolve()))
         items.append((str(p.resolve()), paths, args.rounds))
     with open_client(None, args.workers) as client:
-        warm = run_tasks(client, warm_case, items)
+        per_case = run_tasks(client, warm_case, items)
     # the cases' rows are named by the scenario as the campaign ran it
-    for r, (p, _, _) in zip(warm, cases, strict=True):
-        r["scenario"] = str(p)
-    rows = [r for r in base if r["estimator"] != "hybrid"] + warm
-    write_results(rows, args.campaign / "warm" / "results.csv")
-    out = {"cold": summarise(base), "warm": summarise(rows)}
+    for by_round, (p, _, _) in zip(per_case, cases, strict=True):
+        for r in by_round:
+            r["scenario"] = str(p)
+    others = [r for r in base if r["estimator"] != "hybrid"]
+    out = {"cold": summarise(base)}
+    for k in range(args.rounds):
+        rows = others + [by_round[k] for by_round in per_case]
+        name = "warm" if k == 0 else f"warm_after_{(k + 1) * N_PREVIOUS}"
+        write_results(rows, args.campaign / "warm" / ("results.csv" if k == 0 else
+                                                     f"results_after_{(k + 1) * N_PREVIOUS}.csv"))
+        out[name] = summarise(rows)
     print_figures(out, args.json)
     return 0
 

@@ -243,9 +243,9 @@ def test_the_warm_benchmarks_earlier_drives_are_the_same_truck_on_other_drives(m
 
 def test_the_warm_benchmark_drives_the_earlier_drives_again_each_simulated_once(
         tmp_path, monkeypatch, nominal):
-    """``--rounds R``: the earlier drives R times over before the case, the learned values
-    handed on each time, as a truck in service drives its routes again; each drive is
-    simulated once."""
+    """``--rounds R``: the earlier drives R times over, the learned values handed on each
+    time, as a truck in service drives its routes again, and the case after each round; each
+    drive is simulated once."""
     warm = _benchmark_script("campaign_warm", monkeypatch)
     case = draw_scenario(2026, 3, nominal, 4.0)
     paths = []
@@ -258,11 +258,14 @@ def test_the_warm_benchmark_drives_the_earlier_drives_again_each_simulated_once(
     monkeypatch.setattr(warm, "simulated_case", lambda p: simulated.append(p) or real_sim(p))
     monkeypatch.setattr(warm, "_hybrid_run",
                         lambda sim, learned: restored.append(learned) or real_run(sim, learned))
-    row = warm.warm_case((paths[0], paths[1:], 3))
+    rows = warm.warm_case((paths[0], paths[1:], 3))
     assert len(simulated) == 3
-    assert len(restored) == 7 and restored[0] is None and all(restored[1:])
-    assert row["estimator"] == "hybrid" and row["error"] == ""
-    assert 0.0 < row["torque_rms_pct_of_peak"] < 100.0
+    # each round: its two earlier drives, then the case from what they taught
+    assert len(restored) == 9 and restored[0] is None and all(restored[1:])
+    assert len(rows) == 3
+    for row in rows:
+        assert row["estimator"] == "hybrid" and row["error"] == ""
+        assert 0.0 < row["torque_rms_pct_of_peak"] < 100.0
     with pytest.raises(SystemExit) as stop:
         warm.main([str(tmp_path), "--rounds", "0"])
     assert stop.value.code == 2

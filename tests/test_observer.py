@@ -687,6 +687,28 @@ def test_a_long_backlash_stay_teaches_most_of_the_offset_and_a_short_one_little(
     assert 0.0 < second < 50.0 - first
 
 
+def test_a_stay_on_a_heavier_engine_teaches_its_inertia_not_a_scale_of_eec1():
+    """In the gap the engine side turns free: an engine 10 % heavier than the file's gives a
+    stay an error of 10 % of the engine's share of J ω̇, which is no error of EEC1's. The
+    stay carries that share as δ's regressor, so δ takes part of it and the scale, which
+    contact applies to every torque, less than it would without."""
+    gears = HybridObserver(TABLE)._gears
+    k = next(k for k, g in enumerate(gears) if g.learn_resolved)
+    share = TABLE.engine_inertia_kg_m2 / TABLE.gear(gears[k].gear).two_mass.j_engine_side
+    claimed = 1500.0
+    error = 0.1 * share * claimed  # b ω left out: the stay's engine speeds are 0 here
+    learned = []
+    for with_inertia in (True, False):
+        obs = HybridObserver(TABLE)
+        if not with_inertia:
+            obs._fe_j = 0.0  # a table without the engine's inertia: no δ regressor
+        _ended_stay(obs, k, 50, error, claimed_nm=claimed)
+        learned.append((obs.torque_scale_est, obs._fe_dj))
+    (scale, delta), (scale_without, delta_without) = learned
+    assert delta > 0.02 and delta_without == 0.0
+    assert 0.0 < scale < 0.8 * scale_without
+
+
 def test_a_gear_whose_wheel_speeds_do_not_resolve_it_learns_the_offset_from_a_stay_less():
     gears = HybridObserver(TABLE)._gears
     resolved = next(k for k, g in enumerate(gears) if g.learn_resolved)

@@ -510,8 +510,9 @@ class HybridObserver:
 
     # slots: the step reads some twenty attributes a tick, and slot reads are the cheapest
     __slots__ = ("_acc_n", "_acc_w", "_acc_w0", "_acc_window", "_after_decoupled", "_approach_s",
-                 "_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_u", "_bias_void", "_bl",
-                 "_bl_file", "_bl_kept", "_bl_max", "_bl_min", "_bl_run", "_claim_shift", "_cons2",
+                 "_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_u", "_bias_void", "_bias_w",
+                 "_bl", "_bl_file", "_bl_kept", "_bl_max", "_bl_min", "_bl_run", "_claim_shift",
+                 "_cons2",
                  "_cons_a", "_cons_ms", "_contact_run", "_div_count", "_div_e", "_div_ticks",
                  "_div_w", "_drag", "_e_delay_ticks", "_early_leave", "_early_n", "_early_ref",
                  "_early_run", "_early_sgn", "_early_stay", "_early_win", "_early_x2", "_eps",
@@ -637,17 +638,18 @@ class HybridObserver:
         self._fe_p0 = (FREE_P_BIAS_NM ** 2, 0.0, 0.0, FREE_P_SCALE ** 2, 0.0, sd ** 2)
         self._fe_p = list(self._fe_p0)
         self._fe_dj = 0.0  # δ, the engine inertia's relative error (learned, never applied)
-        # the current backlash stay's offset errors and claimed torques, taken in when it
-        # ends at a stop: a stay that never ends (the model in backlash mode, the truth in
-        # contact on a stop: its engine innovation is the shaft torque) or ends in a restart
-        # teaches nothing
+        # the current backlash stay's offset errors, claimed torques and engine speeds, taken
+        # in when it ends at a stop: a stay that never ends (the model in backlash mode, the
+        # truth in contact on a stop: its engine innovation is the shaft torque) or ends in a
+        # restart teaches nothing
         self._bias_sum = 0.0
         self._bias_u = 0.0
+        self._bias_w = 0.0
         self._bias_n = 0
-        # the stay's newest (error, claimed torque), left out until older than BIAS_END_TICKS:
-        # the model declares contact a little after the truth, whose torque is in its last
-        # innovations
-        self._bias_last: deque[tuple[float, float]] = deque()
+        # the stay's newest (error, claimed torque, engine speed), left out until older than
+        # BIAS_END_TICKS: the model declares contact a little after the truth, whose torque is
+        # in its last innovations
+        self._bias_last: deque[tuple[float, float, float]] = deque()
         self._bias_void = False  # the loop missed ticks in this stay: it teaches nothing
         # the free engine while an AMT synchronises (FREE_*): its inertia (0: not learned),
         # the chunk being summed (engine speed at its start, NaN until one arrives; ∫(u − b ω)
@@ -967,6 +969,7 @@ class HybridObserver:
                     u = claimed - self._scale * claimed - self._beta
                 self._bias_sum = 0.0
                 self._bias_u = 0.0
+                self._bias_w = 0.0
                 self._bias_n = 0
                 self._bias_last.clear()
                 self._bias_void = False
@@ -1046,11 +1049,12 @@ class HybridObserver:
                 err = -g.bias_gain * r0
                 if tr >= g.bias_wait:
                     last = self._bias_last
-                    last.append((err, inp.engine_torque_nm))
+                    last.append((err, inp.engine_torque_nm, we))
                     if len(last) > BIAS_END_TICKS:
-                        e_old, u_old = last.popleft()
+                        e_old, u_old, w_old = last.popleft()
                         self._bias_sum += e_old
                         self._bias_u += u_old
+                        self._bias_w += w_old
                         self._bias_n += 1
                 if -self._stuck_du < u - self._u_prev < self._stuck_du:
                     # clipped: one tick's glitch within the divergence bound does not decide
@@ -1284,6 +1288,7 @@ class HybridObserver:
         self._early_win = 0
         self._bias_sum = 0.0
         self._bias_u = 0.0
+        self._bias_w = 0.0
         self._bias_n = 0
         self._bias_last.clear()
         self._bias_void = False
@@ -1468,7 +1473,12 @@ class HybridObserver:
     def _stay_update(self, g: _GearCoeffs, n: int, shallow: bool = False) -> None:
         """A backlash stay of ``n`` counted ticks ended at a stop (``shallow``: the one it left,
         hardly leaving it): its mean error, taken against the β and s it ran with, into the
-        (β, s, δ) filter (``STAY_*``)."""
+        (β, s, δ) filter (``STAY_*``). In the gap the engine side turns free, so an engine
+        inertia off by δ errs by δ times the engine's share of its J ω̇ = u − ε − b ω: that
+        is δ's regressor, or the filter takes it for a scale error of EEC1, which contact
+        then applies. Without it the learned scale followed the truth's engine inertia
+        (correlation 0.35–0.47 on seeds 2026, 7, 4242) rather than its scale (0.17–0.22), and
+        after 12 drives of seed 2026's trucks it was off by a p90 of 3.8 % (2.8 with it)."""
         u = self._bias_u / n
         r_nm = math.hypot(STAY_R_NM, STAY_R_TICKS_NM / n)
         if not g.learn_resolved:
@@ -1476,7 +1486,12 @@ class HybridObserver:
         if shallow:
             r_nm *= STAY_SHALLOW_FACTOR
         # the stay's errors are of the engine torque with β and s u taken out
-        self._free_update(self._bias_sum / n + self._beta + self._scale * u, u, 0.0, r_nm)
+        error = self._bias_sum / n + self._beta + self._scale * u
+        a = 0.0
+        if self._fe_j:  # δ's regressor: the engine's own share of the engine side's J ω̇
+            j1 = self.table.gear(g.gear).two_mass.j_engine_side
+            a = (self._fe_j / j1) * (u - error - self._fe_b * self._bias_w / n)
+        self._free_update(error, u, a, r_nm)
 
     def _free_update(self, error: float, u: float, a: float, r_nm: float) -> None:
         """One measurement of claimed − true = β + s u + δ J ω̇ into the (β, s, δ) filter."""
