@@ -512,20 +512,19 @@ class HybridObserver:
     __slots__ = ("_acc_n", "_acc_w", "_acc_w0", "_acc_window", "_after_decoupled", "_approach_s",
                  "_beta", "_bias_last", "_bias_n", "_bias_sum", "_bias_u", "_bias_void", "_bias_w",
                  "_bl", "_bl_file", "_bl_kept", "_bl_max", "_bl_min", "_bl_run", "_claim_shift",
-                 "_cons2",
-                 "_cons_a", "_cons_ms", "_contact_run", "_div_count", "_div_e", "_div_ticks",
-                 "_div_w", "_drag", "_e_delay_ticks", "_early_leave", "_early_n", "_early_ref",
-                 "_early_run", "_early_sgn", "_early_stay", "_early_win", "_early_x2", "_eps",
-                 "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_es_f", "_es_keep", "_es_ref2",
-                 "_fe_b", "_fe_chunk_ticks", "_fe_chunks", "_fe_dj", "_fe_int", "_fe_j", "_fe_n",
-                 "_fe_on", "_fe_p", "_fe_p0", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0", "_gears",
-                 "_imp_n", "_imp_run", "_imp_sum", "_inv_ratio", "_last_torque", "_learn_sign",
-                 "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears", "_need_init",
-                 "_r2", "_reengaging", "_res_prev", "_roll", "_scale", "_settle", "_slip_a",
-                 "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol", "_stay_depth",
-                 "_steady_run", "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w", "_tr", "_twin",
-                 "_twin_out", "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a", "_w_gap",
-                 "_was_coupled", "_x1_prev", "backlash_learn_rate", "gear", "hybrid",
+                 "_cons2", "_cons_a", "_cons_ms", "_contact_run", "_div_count", "_div_e",
+                 "_div_ticks", "_div_w", "_drag", "_e_delay_ticks", "_early_leave", "_early_n",
+                 "_early_ref", "_early_run", "_early_sgn", "_early_stay", "_early_win", "_early_x2",
+                 "_eps", "_eps_a", "_eps_gear", "_eps_n", "_eps_saved", "_es_f", "_es_keep",
+                 "_es_ref2", "_fe_b", "_fe_chunk_ticks", "_fe_chunks", "_fe_dj", "_fe_int", "_fe_j",
+                 "_fe_n", "_fe_on", "_fe_p", "_fe_p0", "_fe_sums", "_fe_u", "_fe_v", "_fe_w0",
+                 "_gears", "_imp_n", "_imp_run", "_imp_sum", "_inv_ratio", "_last_torque",
+                 "_learn_sign", "_learn_sum", "_learn_win", "_leave_sign", "_min_ww", "_n_gears",
+                 "_need_init", "_r2", "_reengaging", "_res_prev", "_roll", "_scale", "_settle",
+                 "_slip_a", "_slip_f", "_slip_gear", "_slope_known", "_speed_ratio_tol",
+                 "_stay_depth", "_steady_run", "_stuck_a", "_stuck_du", "_stuck_f", "_torque_at_w",
+                 "_tr", "_twin", "_twin_out", "_twin_ticks", "_u_prev", "_u_slow", "_u_slow_a",
+                 "_w_gap", "_was_coupled", "_x1_prev", "backlash_learn_rate", "gear", "hybrid",
                  "inconsistent", "mode", "outliers", "resets", "table", "x")
 
     def __init__(self, table: GainTable, *, hybrid: bool = True, ratio_tolerance: float = 0.03,
@@ -967,12 +966,7 @@ class HybridObserver:
                                       same_stop and self._stay_depth < STAY_SHALLOW * alpha)
                     claimed = inp.engine_torque_nm  # this tick's input too (the prediction)
                     u = claimed - self._scale * claimed - self._beta
-                self._bias_sum = 0.0
-                self._bias_u = 0.0
-                self._bias_w = 0.0
-                self._bias_n = 0
-                self._bias_last.clear()
-                self._bias_void = False
+                self._forget_stay_sums()
             self._contact_run += 1
             self._bl_run = 0
         else:
@@ -1286,12 +1280,7 @@ class HybridObserver:
         self._leave_sign = 0.0
         self._learn_win = 0
         self._early_win = 0
-        self._bias_sum = 0.0
-        self._bias_u = 0.0
-        self._bias_w = 0.0
-        self._bias_n = 0
-        self._bias_last.clear()
-        self._bias_void = False
+        self._forget_stay_sums()
         self._new_stay()
 
     def _starting_slope(self, g: _GearCoeffs, u: float, we: float, ww: float) -> float:
@@ -1334,6 +1323,15 @@ class HybridObserver:
             for name in HybridObserver.__slots__:
                 if name not in ("_twin", "_twin_out", "_twin_ticks"):
                     setattr(self, name, getattr(twin, name))
+
+    def _forget_stay_sums(self) -> None:
+        """What the stay being summed would teach the offset filter: nothing yet."""
+        self._bias_sum = 0.0
+        self._bias_u = 0.0
+        self._bias_w = 0.0
+        self._bias_n = 0
+        self._bias_last.clear()
+        self._bias_void = False
 
     def _new_stay(self) -> None:
         """A backlash stay begins: the stuck, impact and early-contact checks start from
