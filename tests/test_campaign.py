@@ -22,7 +22,7 @@ from driveline_rt.analysis.campaign import (
 )
 from driveline_rt.cli import main
 from driveline_rt.offline.plant.scenario import load_scenario, scenario_from_dict
-from driveline_rt.params import default_vehicle_path, load_vehicle
+from driveline_rt.params import default_vehicle_path, load_toml, load_vehicle
 
 SUMMARY_KEYS = ["n", "failed", "hybrid_rms_pct_p50", "hybrid_rms_pct_p90", "hybrid_rms_pct_p95",
                 "hybrid_rms_pct_max", "linear_rms_pct_p50", "linear_rms_pct_p95",
@@ -395,3 +395,52 @@ def test_the_error_benchmarks_classes_add_up_to_the_campaigns_own_rms(monkeypatc
     assert sum(out[c] for c in errors.CLASSES) == pytest.approx(out["total"], rel=1e-9)
     assert out["before_reveal_eec1"] > 0.5 * out["before_reveal"] > 0.0
     assert out["without_eec1"] < out["total"]
+
+
+def test_the_known_value_benchmark_gives_the_observer_the_truths_eec1_error_in_its_terms(
+        tmp_path, monkeypatch):
+    """benchmarks/campaign_known.py: the offset and scale it tells the observer turn the
+    simulated EEC1's claim back into the true engine torque, and the backlash is the truth's."""
+    known = _benchmark_script("campaign_known", monkeypatch)
+    doc = load_toml(Path(__file__).parent / "files" / "offset_ebc2_gear6.toml")
+    doc["vehicle"] = str(Path(__file__).resolve().parent.parent / doc["vehicle"])
+    doc["sensors"].update(torque_bias_pct=2.5, torque_scale_pct=-2.0)
+    p = tmp_path / "case.toml"
+    p.write_text(tomli_w.dumps(doc), encoding="utf-8")
+    v = known.known_values(p)
+    t_ref = load_vehicle(default_vehicle_path()).engine.reference_torque_nm
+    for true_nm in (-300.0, 0.0, 1500.0):
+        claimed = true_nm * (1.0 - 0.02) + 0.025 * t_ref  # sensors.py's EEC1
+        assert claimed * (1.0 - v["torque_scale"]) - v["torque_offset_nm"] == pytest.approx(
+            true_nm, abs=1e-9)
+    assert v["backlash_half_rad"] == doc["backlash_half_rad"]
+
+
+def test_an_observer_told_the_truths_eec1_error_beats_the_one_that_learns_it(monkeypatch):
+    """benchmarks/campaign_known.py on a real scenario (an EEC1 offset in gear 6, EBC2): told
+    the truth's offset and scale from the start, the hybrid's RMS is below the campaign's own;
+    told them after the case's end, it is the campaign's own to the digit."""
+    from driveline_rt.analysis.campaign import _evaluate_case
+
+    known = _benchmark_script("campaign_known", monkeypatch)
+    path = Path(__file__).parent / "files" / "offset_ebc2_gear6.toml"
+    cold = next(r for r in _evaluate_case(path) if r["estimator"] == "hybrid")
+    told = known.known_case((str(path), ("eec1",), 0.0))
+    never = known.known_case((str(path), ("eec1", "backlash"), 1e9))
+    assert told["torque_rms_pct_of_peak"] < 0.8 * cold["torque_rms_pct_of_peak"]
+    assert never["torque_rms_pct_of_peak"] == cold["torque_rms_pct_of_peak"]
+    assert told["coverage"] > 0.5
+
+
+@pytest.mark.parametrize("bad", [["--know", "mass"], ["--know", ""],
+                                 ["--know", "eec1", "--at", "-1"],
+                                 ["--know", "eec1", "--at", "nan"], []])
+def test_the_known_value_benchmark_refuses_what_it_cannot_tell_with_exit_2(
+        bad, tmp_path, monkeypatch, nominal):
+    (tmp_path / "scenarios").mkdir()
+    (tmp_path / "scenarios" / "case_0000.toml").write_text(
+        tomli_w.dumps(draw_scenario(2026, 0, nominal, 12.0)), encoding="utf-8")
+    (tmp_path / "results.csv").write_text(",".join(RESULT_COLUMNS) + "\n", encoding="utf-8")
+    with pytest.raises(SystemExit) as stop:
+        _benchmark_script("campaign_known", monkeypatch).main([str(tmp_path), *bad])
+    assert stop.value.code == 2
