@@ -1211,12 +1211,17 @@ def test_a_model_early_at_its_stop_goes_back_into_the_wider_gap_the_engine_says(
     assert rms_with < 0.6 * rms_without
 
 
-@pytest.mark.parametrize("service", ["service.toml", "service_ebc2.toml"])
-@pytest.mark.parametrize("scenario", ["tipin_gear1", "tipin_gear4", "tipin_gear8", "tipin_gear12"])
+@pytest.mark.parametrize(("scenario", "service"), [
+    *((f"tipin_gear{g}", s) for g in (1, 4, 8, 12) for s in ("service.toml", "service_ebc2.toml")),
+    ("braking_coasting", "service_ebc2.toml"),  # with HRW the model never leaves its stop
+    ("calibration_drive", "service.toml"), ("calibration_drive", "service_ebc2.toml")])
 def test_the_early_contact_check_leaves_a_contact_the_engine_feels_alone(monkeypatch, scenario,
                                                                          service):
-    """The shipped tip-ins cross a gap the model knows (the file's, or 1.14x in gear 4): each
-    contact loads the engine as the model says, and the model is never put back into its gap."""
+    """The shipped drives cross a gap the model knows (the file's, or 1.14x in gear 4): each
+    contact loads the engine as the model says, and the model is never put back into its gap.
+    With EARLY_SHARE 0.5 the check fired once in the braking drive (EBC2) and once in the
+    calibration drive (HRW), the truth on its stop both times, and the widened gap made the
+    next re-contacts late (backlash-window error 0.60 and 0.58 of the linear filter's)."""
     from simcache import simulate_cached
 
     from driveline_rt.offline.replay import replay_frames

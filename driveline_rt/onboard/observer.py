@@ -199,9 +199,13 @@ IMPACT_MIN_TICKS = 10
 #: EARLY_SAMPLES engine speeds in a row, within EARLY_WINDOW_TICKS of the contact, beyond
 #: EARLY_SHARE of that torque (and EARLY_MIN_NM) put the model back into its gap, which is
 #: then at least as wide as the relative angle it has travelled, and EARLY_MARGIN wider.
+#: EARLY_SHARE 0.8, not 0.5: a firing widens the model's gap for the rest of the drive, and at
+#: half the torque the check also fired on re-contacts that were on time (a clunk's rebound,
+#: the gearbox side swung by the clutch damper), so the gap ran wide and the next re-contacts
+#: came late (six seeds' backlash_ratio_p90 0.61-0.68 -> 0.55-0.66, benchmarks/accuracy.md).
 EARLY_SAMPLES = 3
 EARLY_WINDOW_TICKS = 12
-EARLY_SHARE = 0.5
+EARLY_SHARE = 0.8
 EARLY_MIN_NM = 60.0
 EARLY_MARGIN = 0.15
 #: ... by at most this share of the vehicle file's backlash per firing: past the truth's stop
