@@ -208,16 +208,18 @@ def _benchmark_script(name: str, monkeypatch):
     return module
 
 
-@pytest.mark.parametrize(("script", "blocked"), [("campaign_warm", "warm"),
-                                                 ("campaign_budget", "budget")])
+@pytest.mark.parametrize(("script", "blocked", "more"), [("campaign_warm", "warm", []),
+                                                         ("campaign_budget", "budget", []),
+                                                         ("campaign_known", "known",
+                                                          ["--know", "eec1"])])
 def test_campaign_scripts_name_the_folder_they_cannot_create_and_exit_2(
-        script, blocked, tmp_path, monkeypatch, capsys, nominal):
+        script, blocked, more, tmp_path, monkeypatch, capsys, nominal):
     (tmp_path / "scenarios").mkdir()
     (tmp_path / "scenarios" / "case_0000.toml").write_text(
         tomli_w.dumps(draw_scenario(2026, 0, nominal, 12.0)), encoding="utf-8")
     (tmp_path / "results.csv").write_text(",".join(RESULT_COLUMNS) + "\n", encoding="utf-8")
     (tmp_path / blocked).write_text("a file where the script's folder goes", encoding="utf-8")
-    assert _benchmark_script(script, monkeypatch).main([str(tmp_path)]) == 2
+    assert _benchmark_script(script, monkeypatch).main([str(tmp_path), *more]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(tmp_path / blocked) in err[0] and "cannot create" in err[0]
 
