@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -38,6 +39,10 @@ from driveline_rt.analysis.campaign import (  # noqa: E402
     write_results,
 )
 from driveline_rt.analysis.executor import open_client, run_tasks  # noqa: E402
+
+if TYPE_CHECKING:
+    from driveline_rt.onboard.observer import HybridObserver
+    from driveline_rt.signals import ObserverOutputs
 
 #: What ``--know`` can name
 KNOWABLE = ("eec1", "backlash")
@@ -57,7 +62,7 @@ def known_values(path: Path) -> dict[str, float]:
             "backlash_half_rad": ls.params.backlash.half_rad}
 
 
-def tell(observer, values: dict[str, float], know: tuple[str, ...]) -> None:
+def tell(observer: HybridObserver, values: dict[str, float], know: tuple[str, ...]) -> None:
     """Set the named values on a ``HybridObserver``, as ``restore`` would."""
     if "eec1" in know:
         observer.set_torque_offset(values["torque_offset_nm"])
@@ -77,7 +82,7 @@ def known_case(item: tuple[str, tuple[str, ...], float]) -> dict:
     pl = rt.pipeline("hybrid")
     told = [False]
 
-    def on_tick(t_s: float, _out) -> None:
+    def on_tick(t_s: float, _out: ObserverOutputs | None) -> None:
         if not told[0] and t_s >= at_s:
             tell(pl.observer, values, know)
             told[0] = True
