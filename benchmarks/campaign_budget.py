@@ -21,6 +21,7 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import tomli_w
 
@@ -36,6 +37,9 @@ from driveline_rt.analysis.campaign import (  # noqa: E402
 from driveline_rt.analysis.executor import open_client, run_tasks  # noqa: E402
 from driveline_rt.errors import ConfigError  # noqa: E402
 from driveline_rt.params import VehicleParams, load_toml, load_vehicle  # noqa: E402
+
+if TYPE_CHECKING:
+    from driveline_rt.offline.plant.scenario import LoadedScenario
 
 KEYS = ("hybrid_rms_pct_p50", "hybrid_rms_pct_p90", "hybrid_rms_pct_p95", "hybrid_rms_pct_max",
         "linear_rms_pct_p95", "backlash_ratio_p90", "coverage_p05", "slope_rms_pct_grade_p95")
@@ -63,6 +67,14 @@ def read_case(path: Path) -> tuple[dict, VehicleParams]:
     if not isinstance(vehicle, str):
         raise ConfigError(f"{path}: vehicle: missing, expected the vehicle file's path")
     return doc, load_vehicle(ROOT / vehicle)
+
+
+def eec1_error(ls: LoadedScenario) -> tuple[float, float]:
+    """The truth's EEC1 torque error as ``offline/plant/sensors.py`` applies it, claimed =
+    true (1 + scale) + bias: ``(bias in N m, scale)``."""
+    s = ls.scenario.sensors
+    bias_nm = s.torque_bias_pct / 100.0 * ls.params.engine.reference_torque_nm
+    return bias_nm, s.torque_scale_pct / 100.0
 
 
 def read_results(path: Path) -> list[dict]:

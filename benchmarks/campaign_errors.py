@@ -35,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from campaign_budget import campaign_args  # noqa: E402
+from campaign_budget import campaign_args, eec1_error  # noqa: E402
 
 from driveline_rt.analysis.executor import open_client, run_tasks  # noqa: E402
 from driveline_rt.offline.evaluate import SKIP_S, truth_at  # noqa: E402
@@ -111,7 +111,7 @@ def case_run(path: str) -> dict:
 
     truth, log, period_s, rt = simulated_case(Path(path))
     ls = load_scenario(Path(path))  # the truth's EEC1 error and ratios (no second simulation)
-    s, p = ls.scenario.sensors, ls.params
+    p = ls.params
     pl = rt.pipeline("hybrid")
     claimed: list[float] = []
     res = replay_frames(log, pl, period_s,
@@ -121,9 +121,7 @@ def case_run(path: str) -> dict:
     for name in ("torque_offset_nm_est", "torque_scale_est"):
         est[name] = np.asarray(cols[EST_HEADER.index(name)], dtype=float)
     ratios = np.array([math.nan] + [p.total_ratio(k) for k in range(1, p.n_gears + 1)])
-    out = case_errors(est["t_s"], est, truth, np.asarray(claimed), ratios,
-                      s.torque_bias_pct / 100.0 * p.engine.reference_torque_nm,
-                      s.torque_scale_pct / 100.0)
+    out = case_errors(est["t_s"], est, truth, np.asarray(claimed), ratios, *eec1_error(ls))
     return {"case": Path(path).stem, **out}
 
 

@@ -38,7 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from campaign_budget import campaign_args  # noqa: E402
+from campaign_budget import campaign_args, eec1_error  # noqa: E402
 
 from driveline_rt.analysis.executor import open_client, run_tasks  # noqa: E402
 from driveline_rt.offline.evaluate import SKIP_S  # noqa: E402
@@ -78,13 +78,13 @@ def case_floor(path: str) -> dict:
 
     ls = load_scenario(Path(path))
     trace = ls.simulate()
-    p, s = ls.params, ls.scenario.sensors
+    p = ls.params
     ratios = [p.total_ratio(k) for k in range(1, p.n_gears + 1)]
     t = np.asarray(trace.t_s)
     err, t_reveal = eec1_floor_error(
         t, np.asarray(trace.engine_torque_nm), np.asarray(trace.gear),
         np.asarray(trace.in_backlash), np.asarray(trace.driveline_engaged), ratios,
-        s.torque_bias_pct / 100.0 * p.engine.reference_torque_nm, s.torque_scale_pct / 100.0)
+        *eec1_error(ls))
     return {"case": Path(path).stem,
             "floor_rms_pct": floor_figures(t, np.asarray(trace.shaft_torque_nm), err),
             "first_reveal_s": t_reveal}

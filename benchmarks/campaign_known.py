@@ -22,6 +22,7 @@ The observer's convention (``HybridObserver``): the true engine torque is
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -29,7 +30,7 @@ from typing import TYPE_CHECKING
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from campaign_budget import campaign_args, make_dirs, print_figures  # noqa: E402
+from campaign_budget import campaign_args, eec1_error, make_dirs, print_figures  # noqa: E402
 
 from driveline_rt.analysis.campaign import (  # noqa: E402
     _case_facts,
@@ -54,9 +55,7 @@ def known_values(path: Path) -> dict[str, float]:
     from driveline_rt.offline.plant.scenario import load_scenario
 
     ls = load_scenario(path)
-    sensors = ls.scenario.sensors
-    scale = sensors.torque_scale_pct / 100.0
-    bias_nm = sensors.torque_bias_pct / 100.0 * ls.params.engine.reference_torque_nm
+    bias_nm, scale = eec1_error(ls)
     return {"torque_offset_nm": bias_nm / (1.0 + scale),
             "torque_scale": scale / (1.0 + scale),
             "backlash_half_rad": ls.params.backlash.half_rad}
@@ -106,8 +105,8 @@ def _options(ap: argparse.ArgumentParser) -> None:
         try:
             v = float(text)
         except ValueError:
-            v = float("nan")
-        if not v >= 0.0 or v == float("inf"):
+            v = math.nan
+        if not (math.isfinite(v) and v >= 0.0):
             raise argparse.ArgumentTypeError(
                 f"must be a finite number of seconds ≥ 0, not {text!r}")
         return v

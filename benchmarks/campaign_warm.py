@@ -132,10 +132,10 @@ def main(argv: list[str] | None = None) -> int:
     out = {"cold": summarise(base)}
     for k in range(args.rounds):
         rows = others + [by_round[k] for by_round in per_case]
-        name = "warm" if k == 0 else f"warm_after_{(k + 1) * N_PREVIOUS}"
+        after = f"after_{(k + 1) * N_PREVIOUS}"
         write_results(rows, args.campaign / "warm" / ("results.csv" if k == 0 else
-                                                     f"results_after_{(k + 1) * N_PREVIOUS}.csv"))
-        out[name] = summarise(rows)
+                                                     f"results_{after}.csv"))
+        out["warm" if k == 0 else f"warm_{after}"] = summarise(rows)
     print_figures(out, args.json)
     return 0
 
